@@ -4,11 +4,11 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use autoselect::gnn::{Gnn, GnnScratch};
-use autoselect::layers::Params;
-use autoselect::weights::TensorFile;
-use autoselect::{Model, Workspace};
-use common::{model_bytes, model_tensors, serialize, Frame, Spec};
+use autoselect::engine::gnn::{Gnn, GnnScratch};
+use autoselect::engine::layers::Params;
+use autoselect::engine::weights::TensorFile;
+use autoselect::Model;
+use common::{model_bytes, model_tensors, serialize, Spec, SyntheticFrame};
 use criterion::{criterion_group, criterion_main, Criterion};
 
 fn only(spec: Spec) -> Spec {
@@ -29,8 +29,8 @@ fn bench_branch(
     crop: usize,
 ) {
     let model = Model::from_bytes(model_bytes(&spec, 1), name).unwrap();
-    let frame = Frame::random(2, m, n, 5, points, crop);
-    let mut ws = Workspace::new();
+    let frame = SyntheticFrame::random(2, m, n, 5, points, crop);
+    let mut ws = model.workspace();
     let config = model.config().clone();
     c.bench_function(name, |b| {
         b.iter(|| model.forward(&frame.inputs(), &config, &mut ws).unwrap())
@@ -88,14 +88,17 @@ fn stages(c: &mut Criterion) {
         .filter(|(n, _, _)| n.starts_with("gnn."))
         .collect();
     let file = TensorFile::from_bytes(serialize(&tensors, None), "gnn").unwrap();
-    let gnn = Gnn::load(&mut Params::new(&file), 128).unwrap();
+    let gnn = Gnn::load(&mut Params::new(&file), 128, autoselect::Version::V1).unwrap();
     let mut rng = common::Rng::new(4);
-    let (trk, det) = (rng.vec(20 * 128, -1.0, 1.0), rng.vec(20 * 128, -1.0, 1.0));
+    let (trk, det) = (
+        rng.vec_f32(20 * 128, -1.0, 1.0),
+        rng.vec_f32(20 * 128, -1.0, 1.0),
+    );
     let edges = vec![true; 400];
     let mut affinity = vec![0.0; 400];
     let mut scratch = GnnScratch::default();
     c.bench_function("gnn_m20_n20_d128_l4", |b| {
-        b.iter(|| gnn.forward(&trk, &det, &edges, &mut scratch, &mut affinity))
+        b.iter(|| gnn.forward(&trk, &det, &edges, &[], &mut scratch, &mut affinity))
     });
 
     bench_branch(

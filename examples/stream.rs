@@ -11,7 +11,8 @@ use std::error::Error;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use autoselect::kitti::{self, ObjectClass};
+use autoselect::kitti;
+use autoselect::sensor::ObjectClass;
 use autoselect::{Detection, Frame, Model, Tracker};
 
 fn main() -> Result<(), Box<dyn Error>> {
@@ -64,10 +65,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         }
         let kept = out.kept().iter().filter(|&&k| k).count();
         eprintln!(
-            "frame {f}: {kept}/{} detections kept, {} matches, features {:?}",
+            "frame {f}: {kept}/{} detections kept, {} matches, networks {:?}",
             detections.len(),
             out.matches().len(),
-            out.timings().features
+            out.timings().model.features
         );
     }
     Ok(())

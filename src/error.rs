@@ -59,3 +59,11 @@ impl Error {
         }
     }
 }
+
+/// A setting refused by [`crate::config::Config::validate`], named as the
+/// input field `config.<key>`.
+impl From<crate::config::ConfigError> for Error {
+    fn from(e: crate::config::ConfigError) -> Self {
+        Error::input(format!("config.{}", e.key), e.problem)
+    }
+}

@@ -7,48 +7,39 @@
 //! runs as faer matrix kernels with rayon over objects, and outputs are
 //! bit-identical at any thread count.
 //!
-//! Module map:
-//! - [`weights`]: safetensors files, memory mapped, tensors by name.
-//! - [`kernels`]: dense products on faer, im2col, pooling, activations.
-//! - [`layers`]: Linear/MLP, LSTM, PointNet, ResNet, with BatchNorm folded.
-//! - [`model`]: the validated model plan and its per-frame forward pass.
-//! - [`selection`]: AutoSelect, frame-level and instance-level.
-//! - [`gnn`]: GNN node aggregation and edge regression.
-//! - [`matching`]: linear sum assignment with SciPy's semantics.
-//! - [`case`]: golden case files and their verification.
-//! - [`geometry`]: boxes, corners, projection, IoU (3D, BEV, GIoU, 2D).
-//! - [`crops`]: projected 2D boxes, point and image crops.
-//! - [`tracking`]: the streaming tracker (per class and multi-class).
-//! - [`kalman`]: the classical AB3DMOT-style baseline tracker.
-//! - [`kitti`]: KITTI tracking readers and the results writer.
-//! - [`eval`]: the KITTI 3D-MOT evaluation (CLEAR MOT, sAMOTA/AMOTA/AMOTP).
-//! - [`scene`]: the built-in, seeded synthetic demo sequence with ground truth.
-//! - [`record`]: the record/replay file format and output comparison.
-//! - [`session`]: one tracker run from plain inputs to plain outputs.
-//! - [`ffi`]: the C API (`include/autoselect.h`).
-//! - [`sha256`]: SHA-256 for naming weights files and hashing outputs.
+//! The layers, each importing only those above it in this list:
+//! - [`error`], [`config`], [`sensor`]: the error type; the tracker
+//!   settings and their one validation; classes, calibration, images and
+//!   scans as the sensors give them.
+//! - [`engine`]: weights, kernels, layers, the model and its forward pass,
+//!   AutoSelect, the GNN and the assignment.
+//! - [`pipeline`]: geometry, 2D boxes and crops (MODEL.md section 7).
+//! - [`tracker`]: the streaming tracker and the Kalman baseline with their
+//!   shared AB3DMOT lifecycle.
+//! - [`io`]: golden case files and run records.
+//! - [`limits`]: every size bound and the one config check.
+//! - [`session`]: the one driver every product surface runs the tracker
+//!   through (CLI, C, Python, replay).
+//! - `ffi` (feature `capi`): the C API (`include/autoselect.h`).
+//! - `kitti` (feature `kitti`): KITTI file formats, the 3D-MOT evaluation
+//!   and the synthetic demo scene.
 
-pub mod case;
-pub mod crops;
+pub mod config;
+pub mod engine;
 pub mod error;
-pub mod eval;
+#[cfg(feature = "capi")]
 pub mod ffi;
-pub mod geometry;
-pub mod gnn;
-pub mod kalman;
-pub mod kernels;
+pub mod io;
+#[cfg(feature = "kitti")]
 pub mod kitti;
-pub mod layers;
-pub mod matching;
-pub mod model;
-pub mod record;
-pub mod scene;
-pub mod selection;
+pub mod limits;
+pub mod pipeline;
+pub mod sensor;
 pub mod session;
-pub mod sha256;
-pub mod tracking;
-pub mod weights;
+pub mod tracker;
 
+pub use config::{Config, ConfigOverrides, ReportScore, SelectionGates};
+pub use engine::model::{Branch, Model, NetworkInputs, StageTimes, Version, Workspace};
+pub use engine::selection::SelectionKind;
 pub use error::{Error, Result};
-pub use model::{Branch, Config, FrameInputs, Model, SelectionKind, StageTimes, Workspace};
-pub use tracking::{Detection, Frame, FrameOutput, MultiClassTracker, Track, Tracker};
+pub use tracker::{Detection, Frame, FrameOutput, MultiClassTracker, Track, Tracker};

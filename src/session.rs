@@ -1,22 +1,24 @@
-//! A tracker run as the product surfaces see it (the C API, `demo`,
-//! `track --record`, `replay`): weights read once and named by their
-//! SHA-256, an effective [`Config`], an optional dedicated thread pool, and
-//! a per-frame step from a record's plain input ([`InputFrame`]) or the
-//! tracker's borrowed [`Frame`] to the tracker's [`FrameOutput`].
-//! It wraps [`crate::tracking::Tracker`]; the conversion of its output is
-//! `OutputFrame::from(&FrameOutput)` in [`crate::record`].
+//! The one driver of the learned tracker. Every product surface steps it
+//! through a [`Session`]: the CLI's `track`, `sweep`, `demo` and `replay`,
+//! the C API and the Python package. A session holds the weights read once
+//! (named by their SHA-256, validated from the same bytes), the effective
+//! [`Config`], the thread pool every step runs inside (so a frame's parallel
+//! regions never hand work across pools), and an optional record of every
+//! input and output (`docs/record-format.md`).
 
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
-use crate::crops::Image;
+use crate::config::{Config, ConfigOverrides};
+use crate::engine::model::Model;
 use crate::error::{Error, Result};
-use crate::kitti::ObjectClass;
-use crate::model::{Config, Model};
-use crate::record::{InputFrame, RunSettings};
-use crate::sha256;
-use crate::tracking::{Detection, Frame, FrameOutput, Tracker};
+use crate::io::record::{OutputFrame, RecordWriter, RecordedFrame, RunSettings};
+use crate::io::sha256;
+use crate::limits;
+use crate::sensor::{Image, ObjectClass};
+use crate::tracker::{Detection, Frame, FrameOutput, Tracker};
 
 /// A validated model with the SHA-256 of the bytes it came from.
 pub struct Weights {
@@ -29,10 +31,7 @@ pub struct Weights {
 impl Weights {
     /// Reads and validates a weights file.
     pub fn read(path: &Path) -> Result<Weights> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = crate::engine::weights::read_bounded(path)?;
         Self::from_bytes(bytes, &path.display().to_string())
     }
 
@@ -56,9 +55,10 @@ struct Pool {
 
 impl Pool {
     fn new(threads: usize) -> Result<Pool> {
+        limits::check_threads(threads).map_err(|p| Error::input("threads", p))?;
         let handles: Arc<Mutex<Vec<JoinHandle<()>>>> = Arc::default();
         let spawned = Arc::clone(&handles);
-        let pool = rayon::ThreadPoolBuilder::new()
+        let built = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .spawn_handler(move |thread| {
                 let handle = std::thread::Builder::new().spawn(|| thread.run())?;
@@ -68,18 +68,20 @@ impl Pool {
                     .push(handle);
                 Ok(())
             })
-            .build()
-            .map_err(|e| Error::input("threads", e.to_string()))?;
-        Ok(Pool {
-            pool: Some(pool),
+            .build();
+        let (built, failure) = match built {
+            Ok(built) => (Some(built), None),
+            Err(e) => (None, Some(e)),
+        };
+        let pool = Pool {
+            pool: built,
             threads: handles,
-        })
-    }
-
-    fn install<R: Send>(&self, work: impl FnOnce() -> R + Send) -> R {
-        match &self.pool {
-            Some(pool) => pool.install(work),
-            None => work(),
+        };
+        match failure {
+            None => Ok(pool),
+            // rayon tells the threads it did start to exit; dropping `pool`
+            // joins them, so a failed creation leaves no thread behind.
+            Some(e) => Err(Error::input("threads", e.to_string())),
         }
     }
 }
@@ -96,6 +98,22 @@ impl Drop for Pool {
     }
 }
 
+/// Runs `work` on a worker of `pool`, or of rayon's global pool: a step's
+/// parallel regions then start from inside the pool instead of each waking
+/// a worker and parking the caller.
+fn run_inside<R: Send>(pool: Option<&Pool>, work: impl FnOnce() -> R + Send) -> R {
+    match pool.and_then(|p| p.pool.as_ref()) {
+        Some(pool) => pool.install(work),
+        None => rayon::scope(|_| work()),
+    }
+}
+
+/// A record being written: the file and its writer.
+struct Recording {
+    path: PathBuf,
+    writer: RecordWriter<std::io::BufWriter<std::fs::File>>,
+}
+
 /// One tracker over one sequence.
 pub struct Session {
     settings: RunSettings,
@@ -103,19 +121,33 @@ pub struct Session {
     tracker: Tracker,
     /// Reused conversion buffer.
     detections: Vec<Detection>,
+    recording: Option<Recording>,
 }
 
 impl Session {
+    /// A session on the weights at `path` with `overrides` applied to their
+    /// defaults (see [`Session::new`] for `threads`).
+    pub fn open(path: &Path, overrides: &ConfigOverrides, threads: usize) -> Result<Session> {
+        let weights = Weights::read(path)?;
+        let config = weights.model.config().with_overrides(overrides)?;
+        Session::new(weights, config, threads)
+    }
+
     /// A fresh tracker (ids from 1) with `config` (usually the weights'
-    /// defaults with overrides). `threads == 0` runs on rayon's global pool,
-    /// otherwise on a dedicated pool of that many threads (joined when the
-    /// session is dropped).
+    /// defaults with overrides). `threads == 0` runs every step on rayon's
+    /// global pool, otherwise on a dedicated pool of that many threads
+    /// (joined when the session is dropped).
     pub fn new(weights: Weights, config: Config, threads: usize) -> Result<Session> {
         let pool = match threads {
             0 => None,
             n => Some(Pool::new(n)?),
         };
-        let tracker = Tracker::with_config(Arc::new(weights.model), config.clone())?;
+        // Made inside the pool, so its workspace is sized for the pool's threads.
+        let model = Arc::new(weights.model);
+        let tracker_config = config.clone();
+        let tracker = run_inside(pool.as_ref(), || {
+            Tracker::with_config(model, tracker_config)
+        })?;
         Ok(Session {
             settings: RunSettings {
                 weights_sha256: weights.sha256,
@@ -125,11 +157,16 @@ impl Session {
             pool,
             tracker,
             detections: Vec::new(),
+            recording: None,
         })
     }
 
     pub fn settings(&self) -> &RunSettings {
         &self.settings
+    }
+
+    pub fn model(&self) -> &Model {
+        self.tracker.model()
     }
 
     /// M: the tracklets the next frame associates against.
@@ -147,18 +184,58 @@ impl Session {
         (self.tracker.frames() > 0).then(|| self.tracker.output())
     }
 
-    /// Runs one frame given as the tracker's own borrowed input, on the
+    /// Records every following step (inputs and outputs) to a new file at
+    /// `path`, for `autoselect replay`.
+    pub fn record_to(&mut self, path: &Path) -> Result<()> {
+        let io = |source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = std::fs::File::create(path).map_err(io)?;
+        let writer =
+            RecordWriter::new(std::io::BufWriter::new(file), &self.settings).map_err(io)?;
+        self.recording = Some(Recording {
+            path: path.to_path_buf(),
+            writer,
+        });
+        Ok(())
+    }
+
+    /// Ends the record started by [`Session::record_to`]: writes its end
+    /// marker and returns the outputs' SHA-256 (`None` when not recording).
+    pub fn finish_recording(&mut self) -> Result<Option<[u8; 32]>> {
+        let Some(Recording { path, writer }) = self.recording.take() else {
+            return Ok(None);
+        };
+        let (mut sink, digest) = writer.finish().map_err(|source| Error::Io {
+            path: path.clone(),
+            source,
+        })?;
+        sink.flush().map_err(|source| Error::Io { path, source })?;
+        Ok(Some(digest))
+    }
+
+    /// Runs one frame given as the tracker's own borrowed input, inside the
     /// session's pool. A rejected frame leaves the tracker untouched.
-    pub fn step_frame(&mut self, frame: &Frame) -> Result<&FrameOutput> {
+    pub fn step(&mut self, frame: &Frame) -> Result<&FrameOutput> {
         let tracker = &mut self.tracker;
-        match &self.pool {
-            Some(pool) => pool.install(|| tracker.step(frame)),
-            None => tracker.step(frame),
+        run_inside(self.pool.as_ref(), || tracker.step(frame).map(|_| ()))?;
+        if let Some(recording) = &mut self.recording {
+            let input = RecordedFrame::from_frame(frame);
+            let output = OutputFrame::from(self.tracker.output());
+            recording
+                .writer
+                .frame(&input, &output)
+                .map_err(|source| Error::Io {
+                    path: recording.path.clone(),
+                    source,
+                })?;
         }
+        Ok(self.tracker.output())
     }
 
     /// Runs one frame given as a record's input.
-    pub fn step(&mut self, input: &InputFrame) -> Result<&FrameOutput> {
+    pub fn step_recorded(&mut self, input: &RecordedFrame) -> Result<&FrameOutput> {
         let class = self.tracker.class();
         let mut detections = std::mem::take(&mut self.detections);
         detections.clear();
@@ -168,23 +245,20 @@ impl Session {
             class,
             bbox2d: d.bbox2d,
         }));
-        let image = input.image.as_ref().map(Image::from_rgb);
-        let result = match image.transpose() {
-            Ok(image) => {
+        let result = input
+            .image
+            .as_ref()
+            .map(Image::from_rgb)
+            .transpose()
+            .and_then(|image| {
                 let frame = Frame {
                     detections: &detections,
                     calibration: input.calib.as_ref(),
                     image,
                     scan: input.lidar.as_ref().map(|l| &l.points[..]),
                 };
-                let tracker = &mut self.tracker;
-                match &self.pool {
-                    Some(pool) => pool.install(|| tracker.step(&frame).map(|_| ())),
-                    None => tracker.step(&frame).map(|_| ()),
-                }
-            }
-            Err(e) => Err(e),
-        };
+                self.step(&frame).map(|_| ())
+            });
         self.detections = detections;
         result.map(|()| self.tracker.output())
     }

@@ -30,9 +30,8 @@ fn weights() -> PathBuf {
 /// Compiles one example and runs it with the weights; returns (status, stdout).
 fn build_and_run(name: &str) -> (i32, String) {
     let lib = lib_dir();
-    let out_dir = std::env::temp_dir().join(format!("autoselect-c-{}", std::process::id()));
-    std::fs::create_dir_all(&out_dir).unwrap();
-    let exe = out_dir.join(name);
+    let out_dir = tempfile::tempdir().unwrap();
+    let exe = out_dir.path().join(name);
     let status = Command::new("cc")
         .args(["-std=c11", "-Wall", "-Wextra", "-Werror"])
         .arg(root().join(format!("examples/c/{name}.c")))

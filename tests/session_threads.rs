@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use autoselect::record::InputFrame;
+use autoselect::io::record::RecordedFrame;
 use autoselect::session::{Session, Weights};
 
 #[cfg(target_os = "linux")]
@@ -20,11 +20,11 @@ fn dropping_a_session_joins_its_pool() {
     let weights = Weights::read(&path).unwrap();
     let config = weights.model.config().clone();
     let mut session = Session::new(weights, config, 3).unwrap();
-    let frame = InputFrame {
-        calib: Some(autoselect::scene::kitti_calib()),
-        ..InputFrame::default()
+    let frame = RecordedFrame {
+        calib: Some(autoselect::kitti::scene::kitti_calib()),
+        ..RecordedFrame::default()
     };
-    session.step(&frame).unwrap();
+    session.step_recorded(&frame).unwrap();
     assert_eq!(threads(), before + 3);
     drop(session);
     assert_eq!(threads(), before);

@@ -3,8 +3,10 @@
 //! own, which runs without the libtest harness so that no other thread
 //! allocates meanwhile) counts every allocation on every thread while
 //! frames are stepped.
-//! The model has all four branches, so crops, every network, selection,
-//! GNN, matching and management are all exercised.
+//! The narrow model has all four branches, so crops, every network,
+//! selection, GNN, matching and management are all exercised; the
+//! version-2 tracking fixture adds geometric edge features on every GNN
+//! layer and births gating.
 
 mod common;
 
@@ -12,10 +14,10 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use autoselect::crops::Image;
-use autoselect::geometry::Box3d;
-use autoselect::kitti::{Calib, ObjectClass};
-use autoselect::tracking::{Detection, Frame, Tracker};
+use autoselect::pipeline::geometry::Box3d;
+use autoselect::sensor::Image;
+use autoselect::sensor::{Calib, ObjectClass};
+use autoselect::tracker::{Detection, Frame, Tracker};
 use autoselect::{Config, Model};
 
 struct Counting;
@@ -23,11 +25,15 @@ struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+// SAFETY: every method forwards to the system allocator unchanged; the
+// counter beside it neither allocates nor touches the memory.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if COUNTING.load(Ordering::Relaxed) {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
+        // SAFETY: forwards this method's own contract (a non-zero-sized
+        // layout) to the system allocator.
         unsafe { System.alloc(layout) }
     }
 
@@ -35,6 +41,8 @@ unsafe impl GlobalAlloc for Counting {
         if COUNTING.load(Ordering::Relaxed) {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
+        // SAFETY: forwards this method's own contract (a non-zero-sized
+        // layout) to the system allocator.
         unsafe { System.alloc_zeroed(layout) }
     }
 
@@ -42,10 +50,14 @@ unsafe impl GlobalAlloc for Counting {
         if COUNTING.load(Ordering::Relaxed) {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
+        // SAFETY: `ptr` came from this allocator, that is from `System`,
+        // with `layout`; the rest of the contract is forwarded.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from this allocator, that is from `System`,
+        // with `layout`.
         unsafe { System.dealloc(ptr, layout) }
     }
 }
@@ -147,6 +159,15 @@ fn narrow_tracker() -> Tracker {
     Tracker::with_config(model, config).unwrap()
 }
 
+/// Contract v2: `g_ij` on both GNN layers, `selection_gates = births`.
+fn v2_tracker() -> Tracker {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/tracking/v2_motion_frame_births/weights.safetensors");
+    let model = Arc::new(Model::load(path).unwrap());
+    assert!(model.gnn_geometry_layers().iter().all(|&g| g));
+    Tracker::new(model).unwrap()
+}
+
 fn pixels() -> Vec<u8> {
     (0..1242 * 375 * 3).map(|k| (k * 31 % 251) as u8).collect()
 }
@@ -163,12 +184,14 @@ fn main() {
                 .unwrap()
         })
         .into();
-    step_allocates_nothing_in_steady_state(&pools);
-    smaller_frames_allocate_nothing_after_larger_ones(&pools[1]);
+    for make in [narrow_tracker, v2_tracker] {
+        step_allocates_nothing_in_steady_state(&pools, make);
+        smaller_frames_allocate_nothing_after_larger_ones(&pools[1], make);
+    }
     println!("steady_state_alloc: ok");
 }
 
-fn step_allocates_nothing_in_steady_state(pools: &[rayon::ThreadPool]) {
+fn step_allocates_nothing_in_steady_state(pools: &[rayon::ThreadPool], make: fn() -> Tracker) {
     let pixels = pixels();
     // Stepped from inside pools (the caller is a worker thread): nothing.
     // The engine's own allocations would repeat in every window; rayon's
@@ -177,7 +200,7 @@ fn step_allocates_nothing_in_steady_state(pools: &[rayon::ThreadPool]) {
     // must be clean and the noise stays within one allocation per window.
     for pool in pools {
         let threads = pool.current_num_threads();
-        let mut tracker = narrow_tracker();
+        let mut tracker = make();
         let windows: Vec<usize> = pool.install(|| {
             // Warm-up: the scene repeats every 15 frames.
             step_frames(&mut tracker, 0..30, &pixels);
@@ -194,7 +217,7 @@ fn step_allocates_nothing_in_steady_state(pools: &[rayon::ThreadPool]) {
     // injected into rayon's queue, which allocates one block per 63 jobs
     // (about 8 regions a frame here), so fewer than one allocation in four
     // frames, and none of them the engine's.
-    let mut tracker = narrow_tracker();
+    let mut tracker = make();
     step_frames(&mut tracker, 0..30, &pixels);
     let allocations = step_frames(&mut tracker, 30..90, &pixels);
     assert!(
@@ -207,12 +230,15 @@ fn step_allocates_nothing_in_steady_state(pools: &[rayon::ThreadPool]) {
 /// count, the matches and the births vary) allocate nothing once a frame
 /// with at least as many tracklets and at least as many detections has
 /// been stepped.
-fn smaller_frames_allocate_nothing_after_larger_ones(pool: &rayon::ThreadPool) {
+fn smaller_frames_allocate_nothing_after_larger_ones(
+    pool: &rayon::ThreadPool,
+    make: fn() -> Tracker,
+) {
     let pixels = pixels();
     let image = Image::new(1242, 375, 3 * 1242, &pixels).unwrap();
     let calib = calibration();
     let points = scan();
-    let mut tracker = narrow_tracker();
+    let mut tracker = make();
     let mut rng = common::Rng::new(77);
     let mut seen: Vec<(usize, usize)> = Vec::new();
     let mut checked = 0;
@@ -221,11 +247,11 @@ fn smaller_frames_allocate_nothing_after_larger_ones(pool: &rayon::ThreadPool) {
         for f in 0..120 {
             let mut dets: Vec<Detection> = detections(f)
                 .into_iter()
-                .filter(|_| rng.uniform(0.0, 1.0) < 0.75)
+                .filter(|_| rng.uniform_f32(0.0, 1.0) < 0.75)
                 .collect();
             for d in &mut dets {
-                d.box3d.x += f64::from(rng.uniform(-0.5, 0.5));
-                d.score += f64::from(rng.uniform(-2.0, 2.0));
+                d.box3d.x += f64::from(rng.uniform_f32(-0.5, 0.5));
+                d.score += f64::from(rng.uniform_f32(-2.0, 2.0));
             }
             let frame = Frame {
                 detections: &dets,

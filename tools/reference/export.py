@@ -24,7 +24,9 @@ Usage (command line):
 * ``--meta key=value``: tracker settings written to ``__metadata__``; the
   defaults are the contract's (history from the inputs' H, lambda_threshold 0.1,
   affinity_threshold 0.5, min_hits 3, max_age 2; crop_size / num_points from the
-  inputs; no score_threshold, no edge_gate_m unless given).
+  inputs; no score_threshold, no edge_gate_m unless given). ``version`` is "2"
+  when the state_dict has geometric edge columns or a v2 key
+  (``selection_gates``, ``report_score``) is given, else "1".
 
 The expected outputs are computed by the reference forward in model.py, which
 is built from the tensor shapes alone (the same rule the engine follows); the
@@ -81,7 +83,7 @@ def export(module_or_sd, inputs: Dict[str, torch.Tensor], weights_path: str, cas
     for k in ("trk.box3d", "trk.len", "det.box3d"):
         if k not in inp:
             raise KeyError(f"inputs: missing {k}")
-    md = {"format": "autoselect-mot", "version": "1", "class": "Car", "selection": selection,
+    md = {"format": "autoselect-mot", "class": "Car", "selection": selection,
           "history": str(inp["trk.box3d"].shape[1]), "lambda_threshold": "0.1",
           "affinity_threshold": "0.5", "min_hits": "3", "max_age": "2"}
     if "trk.crop" in inp or "det.crop" in inp:
@@ -90,6 +92,9 @@ def export(module_or_sd, inputs: Dict[str, torch.Tensor], weights_path: str, cas
         md["num_points"] = str((inp.get("det.points", inp.get("trk.points"))).shape[1])
     for k, v in meta.items():
         md[k] = str(v)
+    # Version 2 when the file uses a v2 feature (geometric edge columns, a v2 key).
+    uses_v2 = any(M.config_from_state_dict(sd, md).edge_geo) or any(k in md for k in M.V2_KEYS)
+    md.setdefault("version", "2" if uses_v2 else "1")
     model = M.from_state_dict(sd, md)
     for b in model.branches():
         for k in BRANCH_INPUTS[b]:

@@ -53,6 +53,7 @@ class CaseSpec:
     kind: str = "main"        # main | dropped (all detections low score) | subset (outputs subset)
     pad: str = "junk"         # junk | nan
     covers: str = ""
+    wrapped: bool = False     # (v2) add multiples of 2 pi to some thetas (|theta| up to 5 pi)
 
 
 @dataclass
@@ -171,6 +172,51 @@ def specs() -> List[ModelSpec]:
         [CaseSpec("main", 6, 8, covers="paper widths, instance selection")],
         "paper widths with instance selection (D input), default lambda_threshold 0.1; ResNet-18 layout narrow; "
         "GNN L=4 width 128, edge hidden 64", with_score_threshold=False))
+    out.extend(specs_v2())
+    return out
+
+
+def specs_v2() -> List[ModelSpec]:
+    """Version-2 models: geometric edge features, births gating, wrapped thetas."""
+    out = []
+    out.append(ModelSpec(
+        "v2_geo_motion3d_frame", 901,
+        M.ModelCfg(motion3d=M.MotionCfg(12, 10), selection="frame", select_hidden=(16, 6),
+                   gnn_widths=(16, 8), edge_hidden=(8, 6), edge_geo=(True, True)),
+        M.TrackerCfg(history=5, edge_gate_m=5.0, affinity_threshold=0.5, crop_size=32, num_points=32),
+        [CaseSpec("main", 5, 7, covers="g_ij on both layers, lengths 1..5 (T_i = 1: p = L), junk padding"),
+         CaseSpec("wrapped", 5, 7, wrapped=True, covers="thetas outside [-pi, pi] (beyond 3 pi, negative)"),
+         CaseSpec("nanpad", 4, 6, pad="nan", wrapped=True, covers="NaN padding rows (row T_i - 2 never read "
+                  "when T_i = 1), wrapped thetas"),
+         CaseSpec("no_tracklets", 0, 5, covers="M=0: out.geo [0, N, 10]"),
+         CaseSpec("no_detections", 4, 0, covers="N=0: out.geo [M, 0, 10]"),
+         CaseSpec("all_dropped", 3, 4, kind="dropped", covers="N'=0: out.geo still covers every pair")],
+        "v2: motion3d alone; frame selection; geometric edge features on every layer; "
+        "GNN widths 12->16->8; gate 5 m", with_score_threshold=False))
+    out.append(ModelSpec(
+        "v2_geo_partial_instance_births", 902,
+        M.ModelCfg(motion3d=M.MotionCfg(8, 8), motion2d=M.MotionCfg(6, 6), selection="instance",
+                   select_hidden=(12, 6), gnn_widths=(12, 16, 6), edge_hidden=(8, 10, 6),
+                   edge_geo=(True, False, True)),
+        M.TrackerCfg(history=4, lambda_threshold=0.3, edge_gate_m=6.0, affinity_threshold=0.5,
+                     crop_size=32, num_points=32, selection_gates="births"),
+        [CaseSpec("main", 5, 7, covers="births gating: dropped detections are graph nodes and can match; "
+                  "g_ij on layers 1 and 3 only; H=4"),
+         CaseSpec("wrapped", 5, 7, wrapped=True, covers="wrapped thetas, births gating"),
+         CaseSpec("no_tracklets", 0, 5, covers="M=0"),
+         CaseSpec("all_dropped", 3, 4, kind="dropped", covers="no detection kept, yet all in the graph")],
+        "v2: motion3d + motion2d (D=14); instance selection; selection_gates=births; geometric edge "
+        "features on layers 1 and 3 of 3; GNN widths 14->12->16->6 (changing); gate 6 m",
+        with_score_threshold=False))
+    out.append(ModelSpec(
+        "v2_geo_last_appearance3d_none", 903,
+        M.ModelCfg(motion3d=M.MotionCfg(6, 6), appearance3d=M.PointNetCfg((8, 8, 12, 12), 8, 6),
+                   selection="none", gnn_widths=(10, 14), edge_hidden=(6, 8), edge_geo=(False, True)),
+        M.TrackerCfg(history=3, edge_gate_m=None, affinity_threshold=0.5, crop_size=32, num_points=16),
+        [CaseSpec("main", 4, 6, wrapped=True, covers="g_ij on the last layer only, no gate, "
+                  "score_threshold, wrapped thetas, H=3")],
+        "v2: motion3d + appearance3d (D=12); selection none with score_threshold; geometric edge "
+        "features on the last of 2 layers; no edge gate"))
     return out
 
 
@@ -345,6 +391,8 @@ def make_case(rng, model: M.AutoSelectMOT, cs: CaseSpec):
     if n:
         dets = dets[rng.permutation(n)]
     det_b2 = np.array([box2d_from_box3d(d) for d in dets]).reshape(n, 4)
+    if cs.wrapped:
+        wrap_some_thetas(rng, trk_b3, lens, dets)
     inp = {"trk.box3d": trk_b3, "trk.len": np.array(lens, dtype=np.int64), "det.box3d": dets}
     if hasattr(model, "motion2d"):
         inp["trk.box2d"] = trk_b2
@@ -359,6 +407,18 @@ def make_case(rng, model: M.AutoSelectMOT, cs: CaseSpec):
     # float32 is what is stored and what everything is computed from
     return {k: torch.from_numpy(v.astype(np.int64 if v.dtype == np.int64 else np.float32)).contiguous()
             for k, v in inp.items()}
+
+
+def wrap_some_thetas(rng, trk_b3, lens, dets):
+    """Adds 2 pi k, k in {-2, -1, 1, 2}, to about two thirds of the valid
+    thetas (the same physical boxes: 2D boxes were made before)."""
+    for i, t in enumerate(lens):
+        for r in range(t):
+            if rng.uniform() < 0.67:
+                trk_b3[i, r, 6] += 2 * math.pi * rng.choice([-2, -1, 1, 2])
+    for d in dets:
+        if rng.uniform() < 0.67:
+            d[6] += 2 * math.pi * rng.choice([-2, -1, 1, 2])
 
 
 def calib_batch(rng, model: M.AutoSelectMOT, count=32):
@@ -485,6 +545,9 @@ def tune_edges(model: M.AutoSelectMOT, spec: ModelSpec, cases):
     lin = last_linear(model.gnn.edges[-1])
     thr = model.tracker.affinity_threshold
     # logits of the last edge layer
+    births = model.tracker.selection_gates == "births"
+    keeps = [model(c)["out.keep"].numpy().astype(bool) for c in cases]
+
     def logits():
         res = []
         for c in cases:
@@ -505,7 +568,7 @@ def tune_edges(model: M.AutoSelectMOT, spec: ModelSpec, cases):
         shift = b - b0
         ok, marg = True, 1.0
         n_acc = n_rej = 0
-        for cs, (z, e) in zip(spec.cases, zs):
+        for cs, (z, e), keep in zip(spec.cases, zs, keeps):
             if not e.any():
                 continue
             a = np.where(e, 1 / (1 + np.exp(-(z + shift))), 0.0)
@@ -518,6 +581,8 @@ def tune_edges(model: M.AutoSelectMOT, spec: ModelSpec, cases):
                 want = 2 if min(e.shape[0], int(e.any(axis=0).sum())) >= 3 else 1
                 if len(acc) < want or not rej:
                     ok = False
+                if births and not any(not keep[j] for _, j in acc):
+                    ok = False   # births gating must show a dropped detection continuing a tracklet
             n_acc += len(acc)
             n_rej += len(rej)
         if ok and marg > SAFE:
@@ -592,6 +657,9 @@ def verify_case(model, md, sd_np, spec, cs, inp, out):
              "accepted": int(out["out.match"].shape[0]), "rejected_threshold": 0, "rejected_no_edge": 0,
              "edges": int(edges.sum()),
              "non_edges_kept": int(((~edges) & out["out.keep"].numpy().astype(bool)[None, :]).sum())}
+    if md.get("selection_gates") == "births":
+        keep = out["out.keep"].numpy().astype(bool)
+        stats["accepted_not_kept"] = int(sum(1 for _, j in out["out.match"].tolist() if not keep[j]))
     if a.size:
         ref_set, um = unique_assignment_margin(a, edges, thr)
         assert um >= ASSIGN_MARGIN, (name, "assignment not unique", um)
@@ -652,7 +720,7 @@ def lstm_by_hand_check(model: M.AutoSelectMOT, inp):
 
 def metadata(model: M.AutoSelectMOT, spec: ModelSpec) -> Dict[str, str]:
     tr = model.tracker
-    md = {"format": "autoselect-mot", "version": "1", "class": "Car",
+    md = {"format": "autoselect-mot", "version": "2" if model.uses_v2() else "1", "class": "Car",
           "selection": model.cfg.selection, "history": str(tr.history),
           "lambda_threshold": repr(float(tr.lambda_threshold)),
           "affinity_threshold": repr(float(tr.affinity_threshold)),
@@ -662,6 +730,9 @@ def metadata(model: M.AutoSelectMOT, spec: ModelSpec) -> Dict[str, str]:
         md["score_threshold"] = repr(float(tr.score_threshold))
     if tr.edge_gate_m is not None:
         md["edge_gate_m"] = repr(float(tr.edge_gate_m))
+    if model.uses_v2():
+        md["selection_gates"] = tr.selection_gates
+        md["report_score"] = tr.report_score
     return md
 
 
@@ -735,6 +806,8 @@ def main():
                  "branches": model.branches(), "feat_dim": model.feat_dim,
                  "gnn_widths": [model.feat_dim] + list(spec.cfg.gnn_widths),
                  "weights_bytes": os.path.getsize(wpath), "cases": []}
+        if model.gnn.uses_geo:
+            entry["edge_geo"] = list(model.gnn.edge_geo)
         for cs, inp in zip(spec.cases, cases):
             lstm_by_hand_check(model, inp)
             out = model(inp)
@@ -778,6 +851,9 @@ def write_manifest_md(man, path):
         lines.append(f"- branches: {', '.join(m['branches'])} (D = {m['feat_dim']}); "
                      f"GNN widths {' -> '.join(map(str, m['gnn_widths']))}")
         lines.append("- metadata: " + ", ".join(f"`{k}={v}`" for k, v in md.items()))
+        if "edge_geo" in m:
+            lines.append("- geometric edge features (v2) on GNN layers "
+                         + ", ".join(str(l + 1) for l, g in enumerate(m["edge_geo"]) if g))
         lines.append(f"- weights.safetensors: {m['weights_bytes']} bytes")
         lines.append("")
         lines.append("| case | M | N | lens | padding | kept/dropped | matches accepted | assigned, rejected by threshold | assigned, not an edge | bytes | covers |")

@@ -20,6 +20,12 @@ import torch.nn.functional as F
 
 BRANCH_ORDER = ("motion3d", "appearance3d", "motion2d", "appearance2d")
 BN_EPS = 1e-5
+GEO_WIDTH = 10                       # g_ij, MODEL.md section 5 (v2)
+SELECTION_GATES = ("all", "births")  # MODEL.md section 6 (v2)
+REPORT_SCORES = ("detection", "lambda")
+V2_KEYS = ("selection_gates", "report_score")   # metadata keys a version-1 file may not have
+PI32 = torch.tensor(math.pi, dtype=torch.float32)
+TWO_PI32 = torch.tensor(2 * math.pi, dtype=torch.float32)
 
 
 # --------------------------------------------------------------------------
@@ -59,6 +65,7 @@ class ModelCfg:
     instance_concat: bool = False        # instance head input 2D = [f_j ; max_i f_i]
     gnn_widths: Sequence[int] = ()       # widths after each GNN layer (L entries)
     edge_hidden: Sequence[int] = ()      # hidden width of each edge MLP (L entries)
+    edge_geo: Sequence[bool] = ()        # (v2) per layer: edge MLP also takes g_ij; () = none
 
 
 @dataclass
@@ -72,11 +79,18 @@ class TrackerCfg:
     max_age: int = 2
     crop_size: int = 32
     num_points: int = 32
+    selection_gates: str = "all"         # (v2) all | births
+    report_score: str = "detection"      # (v2) detection | lambda
 
     @staticmethod
     def from_metadata(md: Dict[str, str]) -> "TrackerCfg":
         def opt(k):
             return float(md[k]) if k in md else None
+
+        def choice(k, allowed):
+            v = md.get(k, allowed[0])
+            assert v in allowed, f"metadata {k}={v!r}: expected one of {allowed}"
+            return v
         return TrackerCfg(
             history=int(md.get("history", "5")),
             lambda_threshold=float(md.get("lambda_threshold", "0.1")),
@@ -87,7 +101,54 @@ class TrackerCfg:
             max_age=int(md.get("max_age", "2")),
             crop_size=int(md.get("crop_size", "32")),
             num_points=int(md.get("num_points", "32")),
+            selection_gates=choice("selection_gates", SELECTION_GATES),
+            report_score=choice("report_score", REPORT_SCORES),
         )
+
+
+def wrap_theta(theta: torch.Tensor) -> torch.Tensor:
+    """MODEL.md section 2 in f32: |theta| > pi (f32 pi) becomes
+    theta - 2 pi k, k = theta / (2 pi) rounded half away from zero (as
+    Rust's f32::round), a multiplication then a subtraction; values inside
+    are returned bit for bit."""
+    q = theta / TWO_PI32
+    k = torch.round(q)                      # half to even; fix the exact halves
+    half = (q - torch.trunc(q)).abs() == 0.5
+    k = torch.where(half, torch.trunc(q) + torch.sign(q), k)
+    return torch.where(theta.abs() > PI32, theta - TWO_PI32 * k, theta)
+
+
+def wrap_boxes(inp: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
+    """The inputs with theta (column 6) of trk.box3d and det.box3d wrapped."""
+    out = dict(inp)
+    for key in ("trk.box3d", "det.box3d"):
+        b = inp[key].clone()
+        b[..., 6] = wrap_theta(b[..., 6])
+        out[key] = b
+    return out
+
+
+def geometry(trk_box3d, lens, det_box3d) -> torch.Tensor:
+    """g_ij of MODEL.md section 5 for every pair, [M, N, 10], f32, from raw
+    (wrapped) boxes; only rows T_i - 1 and T_i - 2 (when T_i >= 2) are read."""
+    m, n = trk_box3d.shape[0], det_box3d.shape[0]
+    if m == 0 or n == 0:
+        return torch.zeros(m, n, GEO_WIDTH)
+    ar = torch.arange(m)
+    idx = (lens - 1).long()
+    last = trk_box3d[ar, idx]                                   # L
+    prev = trk_box3d[ar, (idx - 1).clamp(min=0)]                # Q (row 0 = L when T_i = 1)
+    has_prev = (idx >= 1).unsqueeze(1)
+    px = torch.where(has_prev, 2 * last[:, 0:1] - prev[:, 0:1], last[:, 0:1])   # [M, 1]
+    pz = torch.where(has_prev, 2 * last[:, 2:3] - prev[:, 2:3], last[:, 2:3])
+    d = det_box3d.unsqueeze(0)                                  # [1, N, 8]
+    dx, dz = d[..., 0] - last[:, 0:1], d[..., 2] - last[:, 2:3]   # [M, N]
+    qx, qz = d[..., 0] - px, d[..., 2] - pz
+    cols = [dx / 2, dz / 2, torch.sqrt(dx * dx + dz * dz) / 2,
+            qx / 2, qz / 2, torch.sqrt(qx * qx + qz * qz) / 2,
+            d[..., 3] - last[:, 3:4], d[..., 4] - last[:, 4:5], d[..., 5] - last[:, 5:6],
+            1 - torch.cos(2 * (d[..., 6] - last[:, 6:7]))]
+    return torch.stack(cols, 2)
 
 
 # --------------------------------------------------------------------------
@@ -260,24 +321,33 @@ class GNNLayer(nn.Module):
 
 
 class GNN(nn.Module):
-    def __init__(self, d: int, widths: Sequence[int], edge_hidden: Sequence[int]):
+    def __init__(self, d: int, widths: Sequence[int], edge_hidden: Sequence[int],
+                 edge_geo: Sequence[bool] = ()):
         super().__init__()
         assert len(widths) == len(edge_hidden) and len(widths) >= 1
+        geo = list(edge_geo) or [False] * len(widths)
+        assert len(geo) == len(widths)
         dims = [d] + list(widths)
         self.layers = nn.ModuleList([GNNLayer(dims[l], dims[l + 1]) for l in range(len(widths))])
-        self.edges = nn.ModuleList([nn.Sequential(nn.Linear(dims[l + 1], edge_hidden[l]), nn.ReLU(),
-                                                  nn.Linear(edge_hidden[l], 1))
-                                    for l in range(len(widths))])
+        self.edges = nn.ModuleList([nn.Sequential(
+            nn.Linear(dims[l + 1] + (GEO_WIDTH if geo[l] else 0), edge_hidden[l]), nn.ReLU(),
+            nn.Linear(edge_hidden[l], 1)) for l in range(len(widths))])
+        self.edge_geo = geo
 
-    def forward(self, ht, hd, edge_mask):
-        """ht [M, D], hd [N', D] (kept detections), edge_mask [M, N'] bool.
+    @property
+    def uses_geo(self) -> bool:
+        return any(self.edge_geo)
+
+    def forward(self, ht, hd, edge_mask, geo=None):
+        """ht [M, D], hd [N', D] (the graph's detections), edge_mask [M, N'] bool,
+        geo [M, N', 10] (needed when a layer uses g_ij).
 
         Returns A^L on [M, N'] (0 on non-edges) and the last layer's edge
         logits (before the sigmoid; used by the fixture generator)."""
         m, n = ht.shape[0], hd.shape[0]
         a = edge_mask.to(ht.dtype)  # A^0 = 1 on edges
         z = torch.zeros(m, n)
-        for layer, edge in zip(self.layers, self.edges):
+        for layer, edge, with_geo in zip(self.layers, self.edges, self.edge_geo):
             self_lin = getattr(layer, "self")
             # [D8] neighbour message W (h_neighbour - h_self), summed with A^{l-1}
             diff = hd.unsqueeze(0) - ht.unsqueeze(1)          # [M, N', Din]  h_j - h_i
@@ -290,6 +360,8 @@ class GNN(nn.Module):
             ht, hd = ht_new, hd_new
             if m * n > 0:
                 e = (ht.unsqueeze(1) - hd.unsqueeze(0)).reshape(m * n, -1)  # tracklet minus detection
+                if with_geo:
+                    e = torch.cat([e, geo.reshape(m * n, GEO_WIDTH)], 1)
                 z = edge(e).reshape(m, n)
                 a = torch.sigmoid(z) * edge_mask.to(ht.dtype)
             else:
@@ -322,7 +394,9 @@ class AutoSelectMOT(nn.Module):
             self.select = Select(cfg, d)
         else:
             assert cfg.selection == "none"
-        self.gnn = GNN(d, cfg.gnn_widths, cfg.edge_hidden)
+        self.gnn = GNN(d, cfg.gnn_widths, cfg.edge_hidden, cfg.edge_geo)
+        assert tracker.report_score != "lambda" or cfg.selection == "instance", \
+            "report_score=lambda needs selection=instance"
         self.debug: Dict[str, torch.Tensor] = {}   # intermediates of the last forward (not part of the contract)
         self.eval()
 
@@ -330,8 +404,14 @@ class AutoSelectMOT(nn.Module):
         return [b for b in BRANCH_ORDER if hasattr(self, b)]
 
     # ------------------------------------------------------------------
+    def uses_v2(self) -> bool:
+        """Whether the model needs a version-2 file (MODEL.md section 1)."""
+        return (self.gnn.uses_geo or self.tracker.selection_gates != "all"
+                or self.tracker.report_score != "detection")
+
     def features(self, inp: Dict[str, torch.Tensor]):
         """Per-branch features and fused features of tracklets and detections."""
+        inp = wrap_boxes(inp)
         lens = inp["trk.len"]
         m = lens.shape[0]
         lens_list = [int(v) for v in lens.tolist()]
@@ -408,6 +488,7 @@ class AutoSelectMOT(nn.Module):
     @torch.no_grad()
     def forward(self, inp: Dict[str, torch.Tensor]) -> Dict[str, torch.Tensor]:
         out = self.features(inp)
+        inp = wrap_boxes(inp)
         ft, fd = out["out.trk.feat"], out["out.det.feat"]
         m, n = ft.shape[0], fd.shape[0]
         scores = inp["det.box3d"][:, 7]
@@ -415,18 +496,25 @@ class AutoSelectMOT(nn.Module):
         out.update(extra)
         out["out.keep"] = keep.to(torch.int64)
         edge_all, _ = self.gate(inp["trk.box3d"], inp["trk.len"], inp["det.box3d"])
-        kept_idx = torch.nonzero(keep, as_tuple=False).reshape(-1)
-        edge_kept = edge_all[:, kept_idx]
-        a_kept, z_kept = self.gnn(ft, fd[kept_idx], edge_kept)
+        # (v2) births gating: every detection is a graph node and can be matched
+        in_graph = torch.ones(n, dtype=torch.bool) if self.tracker.selection_gates == "births" else keep
+        graph_idx = torch.nonzero(in_graph, as_tuple=False).reshape(-1)
+        edge_graph = edge_all[:, graph_idx]
+        geo = None
+        if self.gnn.uses_geo:
+            geo_all = geometry(inp["trk.box3d"], inp["trk.len"], inp["det.box3d"])
+            out["out.geo"] = geo_all
+            geo = geo_all[:, graph_idx]
+        a_graph, z_graph = self.gnn(ft, fd[graph_idx], edge_graph, geo)
         aff = torch.zeros(m, n)
         logits = torch.zeros(m, n)
-        if kept_idx.numel() > 0 and m > 0:
-            aff[:, kept_idx] = a_kept
-            logits[:, kept_idx] = z_kept
+        if graph_idx.numel() > 0 and m > 0:
+            aff[:, graph_idx] = a_graph
+            logits[:, graph_idx] = z_graph
         out["out.affinity"] = aff
         edges = torch.zeros(m, n, dtype=torch.bool)
-        if kept_idx.numel() > 0 and m > 0:
-            edges[:, kept_idx] = edge_kept
+        if graph_idx.numel() > 0 and m > 0:
+            edges[:, graph_idx] = edge_graph
         out["out.match"] = match(aff, edges, self.tracker.affinity_threshold)
         self.debug["edges"] = edges
         self.debug["edge_logits"] = logits
@@ -502,6 +590,12 @@ def config_from_state_dict(sd: Dict[str, torch.Tensor], metadata: Dict[str, str]
     nl = _count(sd, "gnn.layers.{}.self.weight")
     cfg.gnn_widths = [sd[f"gnn.layers.{l}.self.weight"].shape[0] for l in range(nl)]
     cfg.edge_hidden = [sd[f"gnn.edges.{l}.0.weight"].shape[0] for l in range(nl)]
+    cfg.edge_geo = []
+    for l, width in enumerate(cfg.gnn_widths):
+        cols = sd[f"gnn.edges.{l}.0.weight"].shape[1]
+        assert cols in (width, width + GEO_WIDTH), \
+            f"gnn.edges.{l}.0.weight: {cols} input columns, expected {width} or {width + GEO_WIDTH}"
+        cfg.edge_geo.append(cols == width + GEO_WIDTH)
     return cfg
 
 
@@ -516,8 +610,15 @@ def load_contract_file(path: str) -> AutoSelectMOT:
 
 
 def from_state_dict(sd: Dict[str, torch.Tensor], md: Dict[str, str]) -> AutoSelectMOT:
-    assert md.get("format") == "autoselect-mot" and md.get("version") == "1", "not an autoselect-mot v1 file"
-    model = AutoSelectMOT(config_from_state_dict(sd, md), TrackerCfg.from_metadata(md))
+    assert md.get("format") == "autoselect-mot" and md.get("version") in ("1", "2"), \
+        "not an autoselect-mot v1/v2 file"
+    cfg = config_from_state_dict(sd, md)
+    if md["version"] == "1":
+        for key in V2_KEYS:
+            assert key not in md, f"metadata {key}: a version-2 key in a version-1 file"
+        for l, geo in enumerate(cfg.edge_geo):
+            assert not geo, f"gnn.edges.{l}.0.weight: geometric edge features (version 2) in a version-1 file"
+    model = AutoSelectMOT(cfg, TrackerCfg.from_metadata(md))
     sd = {k: (v.float() if v.is_floating_point() else v) for k, v in sd.items()}
     missing, unexpected = model.load_state_dict(sd, strict=False)
     missing = [k for k in missing if not k.endswith("num_batches_tracked")]

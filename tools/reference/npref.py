@@ -8,6 +8,7 @@ selection, gating, GNN and matching. No torch modules are used here.
 from __future__ import annotations
 
 import itertools
+import math
 import re
 from typing import Dict
 
@@ -145,8 +146,31 @@ def brute_force_assignments(a):
     return res
 
 
+def wrap(theta):
+    """MODEL.md section 2 in float64, elementwise: theta - 2 pi round(theta / 2 pi)
+    outside [-pi, pi], rounding half away from zero (NaN padding stays NaN)."""
+    q = theta / (2 * np.pi)
+    k = np.sign(q) * np.floor(np.abs(q) + 0.5)
+    return np.where(np.abs(theta) > np.pi, theta - 2 * np.pi * k, theta)
+
+
+def geo(trk_rows, d):
+    """g_ij from tracklet i's valid rows (oldest first) and detection box d."""
+    last = trk_rows[-1]
+    p = 2 * last[[0, 2]] - trk_rows[-2][[0, 2]] if len(trk_rows) >= 2 else last[[0, 2]]
+    rel = d[[0, 2]] - last[[0, 2]]
+    pred = d[[0, 2]] - p
+    return np.concatenate([rel / 2, [np.hypot(*rel) / 2], pred / 2, [np.hypot(*pred) / 2],
+                           d[3:6] - last[3:6], [1 - math.cos(2 * (d[6] - last[6]))]])
+
+
 def forward(sd: Dict[str, np.ndarray], md: Dict[str, str], inp: Dict[str, np.ndarray]):
     sd = {k: v.astype(np.float64) for k, v in sd.items() if not k.endswith("num_batches_tracked")}
+    inp = dict(inp)
+    for key in ("trk.box3d", "det.box3d"):
+        b = inp[key].astype(np.float64).copy()
+        b[..., 6] = wrap(b[..., 6])
+        inp[key] = b
     out = {}
     lens = inp["trk.len"].astype(np.int64)
     m = lens.shape[0]
@@ -207,15 +231,19 @@ def forward(sd: Dict[str, np.ndarray], md: Dict[str, str], inp: Dict[str, np.nda
     else:
         keep = scores >= float(md["score_threshold"]) if "score_threshold" in md else np.ones(n, bool)
     out["out.keep"] = keep.astype(np.int64)
-    # gate over all detections
+    # gate over all detections; births gating (v2) puts every detection in the graph
+    in_graph = np.ones(n, bool) if md.get("selection_gates", "all") == "births" else keep
     edges = np.zeros((m, n), bool)
     dist = np.zeros((m, n))
+    g = np.zeros((m, n, 10))
     for i in range(m):
         last = f64["trk.box3d"][i, lens[i] - 1]
         for j in range(n):
             dist[i, j] = np.hypot(last[0] - f64["det.box3d"][j, 0], last[2] - f64["det.box3d"][j, 2])
-            edges[i, j] = keep[j] and ("edge_gate_m" not in md or dist[i, j] <= float(md["edge_gate_m"]))
-    # GNN over tracklets and kept detections (non-kept detections: no edges, never read)
+            edges[i, j] = in_graph[j] and ("edge_gate_m" not in md or dist[i, j] <= float(md["edge_gate_m"]))
+            g[i, j] = geo(f64["trk.box3d"][i, :lens[i]], f64["det.box3d"][j])
+    out["out.geo"] = g
+    # GNN over tracklets and graph detections (the others: no edges, never read)
     ht = ft.copy()
     hd = fd.copy()
     a = edges.astype(np.float64)
@@ -242,7 +270,10 @@ def forward(sd: Dict[str, np.ndarray], md: Dict[str, str], inp: Dict[str, np.nda
         for i in range(m):
             for j in range(n):
                 if edges[i, j]:
-                    e = _relu(_lin(sd[f"gnn.edges.{l}.0.weight"], ht[i] - hd[j], sd[f"gnn.edges.{l}.0.bias"]))
+                    x = ht[i] - hd[j]
+                    if sd[f"gnn.edges.{l}.0.weight"].shape[1] == x.shape[0] + 10:
+                        x = np.concatenate([x, g[i, j]])
+                    e = _relu(_lin(sd[f"gnn.edges.{l}.0.weight"], x, sd[f"gnn.edges.{l}.0.bias"]))
                     a[i, j] = _sig(_lin(sd[f"gnn.edges.{l}.2.weight"], e, sd[f"gnn.edges.{l}.2.bias"]))[0]
         l += 1
     out["out.affinity"] = a

@@ -231,8 +231,9 @@ class RefTracker:
         if edges.any():
             marg["affinity"] = float(np.abs(aff[edges].astype(np.float64) - cfg.affinity_threshold).min())
         _, dist = model.gate(inp["trk.box3d"], inp["trk.len"], inp["det.box3d"])
+        in_graph = np.ones(n, bool) if cfg.selection_gates == "births" else keep
         if cfg.edge_gate_m is not None and dist.numel():
-            kept_cols = dist.numpy()[:, keep]
+            kept_cols = dist.numpy()[:, in_graph]
             if kept_cols.size:
                 marg["gate"] = float(np.abs(kept_cols.astype(np.float64) - cfg.edge_gate_m).min())
         rec = {"frame": self.f, "trk_ids": [t["id"] for t in self.trk], "keep": keep, "affinity": aff,
@@ -247,9 +248,13 @@ class RefTracker:
             t["b2"] = (t["b2"] + [det_b2[j]])[-hh:]
             t["points"], t["crop"] = det_pts[j], det_crop[j]
 
+        lam = out.get("out.lambda")
+
         def report(tid, j):
             b, score, bbox, _ = dets[j]
-            rec["reports"].append((tid, j, bbox if bbox is not None else xyxy[j]))
+            if cfg.report_score == "lambda":
+                score = float(lam[j])
+            rec["reports"].append((tid, j, bbox if bbox is not None else xyxy[j], score))
         for i, j in out["out.match"].tolist():
             t = self.trk[i]
             observe(t, j)
@@ -301,6 +306,23 @@ def run(model, frames, scans, stop_early=False):
 
 def model_specs():
     return {
+        **model_specs_v1(),
+        # (v2) geometric edge features on every layer; births gating, lambda as the reported score
+        "v2_motion_frame_births": (
+            M.ModelCfg(motion3d=M.MotionCfg(8, 8), motion2d=M.MotionCfg(6, 6), selection="frame",
+                       select_hidden=(12, 6), gnn_widths=(12, 8), edge_hidden=(8, 6), edge_geo=(True, True)),
+            M.TrackerCfg(history=5, edge_gate_m=2.5, affinity_threshold=0.5, min_hits=3, max_age=2,
+                         crop_size=16, num_points=16, selection_gates="births"), 33),
+        "v2_motion_instance_lambda": (
+            M.ModelCfg(motion3d=M.MotionCfg(10, 8), selection="instance", select_hidden=(12, 6),
+                       gnn_widths=(12, 8), edge_hidden=(8, 6), edge_geo=(True, True)),
+            M.TrackerCfg(history=4, lambda_threshold=0.3, edge_gate_m=2.5, affinity_threshold=0.5,
+                         min_hits=3, max_age=2, crop_size=16, num_points=16, report_score="lambda"), 44),
+    }
+
+
+def model_specs_v1():
+    return {
         "all_branches_frame": (
             M.ModelCfg(motion3d=M.MotionCfg(8, 8), appearance3d=M.PointNetCfg((8, 8, 16, 16), 8, 6),
                        motion2d=M.MotionCfg(6, 6),
@@ -332,12 +354,14 @@ def coverage(cfg, recs, frames):
         miss.append("no false positive born")
     if sum(len(r["matches"]) for r in recs) < 40:
         miss.append("too few matches")
-    ids = {tid for r in recs for tid, _, _ in r["reports"]}
+    ids = {tid for r in recs for tid, _, _, _ in r["reports"]}
     if len(ids) < 8:
         miss.append("too few ids")
     unreported = sum(1 for r in recs[3:] for _, j in r["born"]) > 0
     if not unreported:
         miss.append("no unreported birth after min_hits")
+    if cfg.selection_gates == "births" and not any(not r["keep"][j] for r in recs for _, j in r["matches"]):
+        miss.append("births gating: no dropped detection continues a tracklet")
     return miss
 
 
@@ -413,12 +437,12 @@ def write_sequence(path, frames, scans):
     stwrite.check_roundtrip(t, path, md)
 
 
-def write_expected(path, recs):
+def write_expected(path, recs, v2):
     rep = [r["reports"] for r in recs]
     flat = [x for r in rep for x in r]
     t = {"out.offsets": i64(np.cumsum([0] + [len(r) for r in rep]).tolist()),
-         "out.id": i64([tid for tid, _, _ in flat]), "out.det": i64([j for _, j, _ in flat]),
-         "out.bbox2d": f64(np.array([b for _, _, b in flat]).reshape(-1, 4)),
+         "out.id": i64([tid for tid, _, _, _ in flat]), "out.det": i64([j for _, j, _, _ in flat]),
+         "out.bbox2d": f64(np.array([b for _, _, b, _ in flat]).reshape(-1, 4)),
          "out.keep": i64(np.concatenate([r["keep"] for r in recs]).astype(np.int64).tolist()),
          "out.match": i64([[f, tid, j] for f, r in enumerate(recs) for tid, j in r["matches"]]),
          "out.trk_ids": i64([tid for r in recs for tid in r["trk_ids"]]),
@@ -429,11 +453,13 @@ def write_expected(path, recs):
         t["out.tau"] = torch.cat([r["tau"] for r in recs]).contiguous()
     else:
         t["out.lambda"] = torch.cat([r["lambda"] for r in recs]).contiguous()
+    if v2:   # the reported score (detector score or lambda_j), float32
+        t["out.score"] = torch.tensor([sc for _, _, _, sc in flat], dtype=torch.float32)
     stwrite.save(t, path, None)
     stwrite.check_roundtrip(t, path, None)
 
 
-def stats(name, md, recs, frames):
+def stats(name, model, md, recs, frames):
     keep = np.concatenate([r["keep"] for r in recs])
     return {"model": name, "metadata": md, "frames": len(recs),
             "detections": int(sum(len(f) for f in frames)),
@@ -443,6 +469,8 @@ def stats(name, md, recs, frames):
             "reported": int(sum(len(r["reports"]) for r in recs)),
             "deaths": int(sum(len(r["died"]) for r in recs)),
             "history_lengths": sorted({l for r in recs for l in r["lens"]}),
+            **({"matches_not_kept": int(sum(1 for r in recs for _, j in r["matches"] if not r["keep"][j]))}
+               if model.tracker.selection_gates == "births" else {}),
             "min_margins": {k: round(min(r["margins"].get(k, math.inf) for r in recs), 5)
                             for k in ("tau", "lambda", "affinity", "gate", "assign")
                             if any(k in r["margins"] for r in recs)}}
@@ -451,14 +479,28 @@ def stats(name, md, recs, frames):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=os.path.join(ROOT, "fixtures", "tracking"))
-    out_dir = ap.parse_args().out
+    ap.add_argument("--only", default=None,
+                    help="comma-separated model names: rebuild only these, keep the other models' files "
+                         "and manifest entries")
+    args = ap.parse_args()
+    out_dir = args.out
+    only = args.only.split(",") if args.only else None
     frames, scans = make_sequence(777)
-    if os.path.isdir(out_dir):
-        shutil.rmtree(out_dir)
-    os.makedirs(out_dir)
+    kept_entries = {}
+    if only:
+        with open(os.path.join(out_dir, "MANIFEST.json")) as f:
+            kept_entries = {e["model"]: e for e in json.load(f)}
+    else:
+        if os.path.isdir(out_dir):
+            shutil.rmtree(out_dir)
+        os.makedirs(out_dir)
     write_sequence(os.path.join(out_dir, "sequence.safetensors"), frames, scans)
     manifest = []
     for name in model_specs():
+        if only and name not in only:
+            if name in kept_entries:
+                manifest.append(kept_entries[name])
+            continue
         for attempt in range(60):
             try:
                 model, recs = build(name, attempt, frames, scans)
@@ -470,6 +512,8 @@ def main():
         spec = argparse.Namespace(cfg=model.cfg)
         md = G.metadata(model, spec)
         mdir = os.path.join(out_dir, name)
+        if os.path.isdir(mdir):
+            shutil.rmtree(mdir)
         os.makedirs(mdir)
         sd = {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()}
         stwrite.save(sd, os.path.join(mdir, "weights.safetensors"), md)
@@ -477,8 +521,8 @@ def main():
         # The written file alone reproduces the run.
         again = run(M.load_contract_file(os.path.join(mdir, "weights.safetensors")), frames, scans)
         assert [r["reports"] for r in again].__repr__() == [r["reports"] for r in recs].__repr__(), name
-        write_expected(os.path.join(mdir, "expected.safetensors"), recs)
-        st = stats(name, md, recs, frames)
+        write_expected(os.path.join(mdir, "expected.safetensors"), recs, model.uses_v2())
+        st = stats(name, model, md, recs, frames)
         print(json.dumps(st), flush=True)
         manifest.append(st)
     with open(os.path.join(out_dir, "MANIFEST.json"), "w") as f:

@@ -34,6 +34,11 @@ if not os.path.isdir(KITTI):
 TRAIN_SEQS = ["0000", "0002", "0003", "0004", "0005", "0007", "0009", "0011", "0017", "0020"]
 HELDOUT = ["0000", "0005", "0011"]           # cross-validation hold-out (never trained on)
 FIT = [s for s in TRAIN_SEQS if s not in HELDOUT]
+# Inner validation split inside the training sequences (early stopping and
+# every threshold): the first VAL_FRAC of each training sequence's frames.
+# The head, not the tail, so that the engine can track exactly those frames
+# (a seqmap line steps frames 0..count-1; see inner_val_seqmap).
+VAL_FRAC = 0.25
 TYPE_CODE = {"Pedestrian": 1, "Car": 2, "Cyclist": 3}
 NEIGHBOUR = {"Car": ("Van",), "Pedestrian": ("Person_sitting",), "Cyclist": ()}
 IOU_MIN = {"Car": 0.25, "Pedestrian": 0.25, "Cyclist": 0.25}
@@ -283,6 +288,36 @@ def build_frames(cls: str, seq: str, history: int = 5, max_age: int = 2, fp_trac
             hist.setdefault(int(fr.gid[i]), []).append((fr.frame, fr.det3[i], fr.det2[i]))
             hist[int(fr.gid[i])] = hist[int(fr.gid[i])][-history:]
     return frames
+
+
+def inner_val_count(seq: str) -> int:
+    """Frames 0..count-1 of a training sequence form its inner validation part."""
+    return int(round(VAL_FRAC * seq_lengths()[seq]))
+
+
+def inner_split(frames: List[Frame], history: int):
+    """(train, val) frames of training sequences: val = the head of each
+    sequence (inner_val_count), train = the rest minus the first ``history``
+    frames after the head (their tracklets hold validation boxes)."""
+    train, val = [], []
+    for fr in frames:
+        k = inner_val_count(fr.seq)
+        if fr.frame < k:
+            val.append(fr)
+        elif fr.frame >= k + history:
+            train.append(fr)
+    return train, val
+
+
+def write_seqmap(path: str, counts: Dict[str, int]):
+    """A seqmap (`NNNN empty 000000 <frames>`) stepping frames 0..count-1 of each sequence."""
+    with open(path, "w") as f:
+        for seq in sorted(counts):
+            f.write(f"{seq} empty 000000 {counts[seq]:06d}\n")
+
+
+def inner_val_seqmap(path: str, seqs):
+    write_seqmap(path, {s: inner_val_count(s) for s in seqs})
 
 
 _CACHE: Dict[Tuple, List[Frame]] = {}

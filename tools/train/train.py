@@ -1,12 +1,28 @@
-"""Train one shipped AutoSelect model (motion branches only) on KITTI, on the CPU.
+"""Train the shipped AutoSelect models of one class (motion branches only) on KITTI, on the CPU.
 
-    python tools/train/train.py --class Car --selection frame --seed 0 \
-        --out weights/car_frame.safetensors
+    python tools/train/train.py --class Car --seed 0 --out-dir weights
+
+One network is trained with both selection heads (frame and instance) on the
+shared motion branches and GNN; it is written as three files,
+``<class>_frame``, ``<class>_instance`` and ``<class>_none`` (the same
+weights without the other head / without any head), each with its own tuned
+tracker metadata. The three therefore differ only in the selection.
 
 The module tree is tools/reference/model.py (AutoSelectMOT; its state_dict
 names are the contract's tensor names) and the file is written with
 tools/reference/stwrite.py (deterministic bytes). Training uses the
-sequences of data.FIT only (the train split minus the hold-out data.HELDOUT).
+sequences of data.FIT only (the train split minus the hold-out data.HELDOUT),
+split once more in time (data.inner_split): the head of every sequence is an
+inner validation part that chooses the epoch (early stopping on its loss) and,
+with tools/train/tune.py, every tracker threshold.
+
+Contract version 2 (MODEL.md sections 5, 6): every edge MLP takes
+``[h_i - h_j ; g_ij]`` (``model.geometry``), and the metadata says
+``selection_gates``. Augmentation (``augment``): with probability 0.8 per
+training frame one rigid bird's-eye-view transform of all its rows (mirror
+x -> -x, theta -> pi - theta with p = 0.5; rotation about the camera y axis by
+U(+-10 deg); shift of x and z by U(+-4 m)); the 2D boxes are re-projected with
+the sequence's P2.
 
 Training forward (``batch_forward``): the same modules as the reference
 forward, batched over several frames. The LSTMs run per group of tracklets
@@ -28,11 +44,14 @@ Losses (all weights 1, summed):
   triplet loss (margin 1, Euclidean) on the node features h^l: anchor a
   tracklet (detection) with a positive detection (tracklet) in its frame,
   negative the closest node of the other kind in the frame with another id.
+
+The GNN sees every detection of the frame, which is exactly what the tracker
+does with ``selection_gates = "births"``.
 """
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import os
 import sys
 import time
@@ -54,23 +73,26 @@ S_UPPER = 3.0
 IMAGENET_MEAN = [0.485, 0.456, 0.406]
 IMAGENET_STD = [0.229, 0.224, 0.225]
 
-# tracker settings written into the metadata (tuned on the FIT sequences with
-# tools/train/tune.py; see weights/README.md)
+# tracker settings written into the metadata; the tuned ones (TUNED) come
+# from tools/train/tune.py on the inner validation part (weights/README.md)
 TRACKER = {
-    "Car": dict(history=5, edge_gate_m=5.0, affinity_threshold=0.5, min_hits=3, max_age=2,
-                lambda_threshold=0.1, score_threshold=2.5, crop_size=32, num_points=32),
+    cls: dict(history=5, edge_gate_m=3.5, affinity_threshold=0.5, min_hits=3, max_age=2,
+              lambda_threshold=0.1, score_threshold=2.5, selection_gates="births",
+              crop_size=32, num_points=32)
+    for cls in ("Car", "Pedestrian", "Cyclist")
 }
 # The training data and the training graph use these fixed values, so the
 # tuned tracker metadata below never changes the trained weights.
 TRAIN_MAX_AGE = 2      # a GT tracklet is alive while its last TP is <= 2 frames old
 TRAIN_GATE_M = 5.0     # BEV gate of the training graph (99.9 % of GT continuations are within 3.4 m)
+STRING_KEYS = ("selection_gates", "report_score")
+INT_KEYS = ("history", "min_hits", "max_age", "crop_size", "num_points")
 
 # per (class, selection) overrides of TRACKER (tuned values)
-# (tools/train/tune.py on the FIT sequences, best simplified MOTA; weights/README.md)
 TUNED = {
-    ("Car", "frame"): dict(tau_offset=2.0),          # tau' = tau + 2 (bias of select.frame.4)
-    ("Car", "instance"): dict(lambda_threshold=0.3),
-    ("Car", "none"): dict(score_threshold=2.5),      # also the (ignored) score_threshold of frame/instance
+    ("Car", "frame"): dict(tau_offset=0.5),          # tau' = tau + offset (bias of select.frame.4)
+    ("Car", "instance"): dict(lambda_threshold=0.05),
+    ("Car", "none"): dict(score_threshold=1.0),
 }
 
 
@@ -80,21 +102,51 @@ def tracker_settings(cls: str, selection: str) -> Dict:
     return tr
 
 
+SELECTIONS = ("frame", "instance", "none")
+
+
 def model_cfg(selection: str, args) -> M.ModelCfg:
     return M.ModelCfg(motion3d=M.MotionCfg(args.lstm, 16), motion2d=M.MotionCfg(args.lstm, 8),
                       selection=selection, select_hidden=(32, 8), instance_concat=bool(args.instance_concat),
                       gnn_widths=tuple([args.gnn] * args.layers), edge_hidden=tuple([args.edge] * args.layers))
 
 
-# --------------------------------------------------------------------------
-# tensors
-# --------------------------------------------------------------------------
+def make_model(heads: List[str], args, tr: Dict) -> M.AutoSelectMOT:
+    """The reference module tree with the selection heads in ``heads`` (both
+    under ``select.``, the contract's names); with ``args.geo`` every edge
+    MLP's first Linear takes D_l + 10 inputs (same tensor names, v2 shapes)."""
+    first = heads[0] if heads else "none"
+    model = M.AutoSelectMOT(model_cfg(first, args), M.TrackerCfg(**{k: tr[k] for k in (
+        "history", "lambda_threshold", "score_threshold", "edge_gate_m", "affinity_threshold", "min_hits",
+        "max_age", "crop_size", "num_points")}))
+    for head in heads[1:]:
+        other = M.Select(model_cfg(head, args), model.feat_dim)
+        setattr(model.select, head, getattr(other, head))
+    if args.geo:
+        # built as version 1, then widened: the initialisation stream of the
+        # shipped runs (their edge MLPs were created this way)
+        for emlp in model.gnn.edges:
+            first = emlp[0]
+            emlp[0] = torch.nn.Linear(first.in_features + M.GEO_WIDTH, first.out_features)
+        model.gnn.edge_geo = [True] * len(model.gnn.edges)
+    return model
+
+
+_P2: Dict[str, torch.Tensor] = {}
+
+
+def p2_of(seq: str) -> torch.Tensor:
+    if seq not in _P2:
+        _P2[seq] = torch.tensor(D.read_p2(seq), dtype=torch.float64)
+    return _P2[seq]
+
 
 class T:
     """One frame as float32 tensors."""
 
     def __init__(self, fr: D.Frame):
         self.fr = fr
+        self.p2 = p2_of(fr.seq)
         self.det3 = torch.tensor(fr.det3, dtype=torch.float32).reshape(-1, 8)
         self.det2 = torch.tensor(fr.det2, dtype=torch.float32).reshape(-1, 4)
         self.trk3 = torch.tensor(fr.trk3, dtype=torch.float32)
@@ -125,6 +177,61 @@ def truncate(t: T, gen: torch.Generator, p: float) -> T:
     c.trk3 = torch.gather(t.trk3, 1, idx.unsqueeze(2).expand(-1, -1, 8))
     c.trk2 = torch.gather(t.trk2, 1, idx.unsqueeze(2).expand(-1, -1, 4))
     c.len = new_len
+    return c
+
+
+def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
+    return theta - 2 * math.pi * torch.round(theta / (2 * math.pi))
+
+
+def project_2d(b3: torch.Tensor, p2: torch.Tensor) -> torch.Tensor:
+    """[..., 4] 2D boxes of [..., 8] 3D boxes (MODEL.md section 7; data.box2d vectorised)."""
+    b = b3.double()
+    x, y, z, l, w, h, ry = (b[..., k] for k in range(7))
+    c, s = torch.cos(ry), torch.sin(ry)
+    us, vs = [], []
+    for ox in (l / 2, -l / 2):
+        for oy in (torch.zeros_like(h), -h):
+            for oz in (w / 2, -w / 2):
+                pt = torch.stack([x + c * ox + s * oz, y + oy, z - s * ox + c * oz, torch.ones_like(x)], -1)
+                hom = pt @ p2.t()
+                d = hom[..., 2].clamp(min=0.1)
+                us.append(hom[..., 0] / d)
+                vs.append(hom[..., 1] / d)
+    u, v = torch.stack(us, -1), torch.stack(vs, -1)
+    x1, x2, y1, y2 = u.min(-1).values, u.max(-1).values, v.min(-1).values, v.max(-1).values
+    return torch.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1).float()
+
+
+def augment(t: T, gen: torch.Generator, p: float) -> T:
+    """With probability p, one rigid bird's-eye-view transform of every row of
+    the frame (detections and tracklet histories alike): mirror x -> -x,
+    theta -> pi - theta (p = 0.5), rotation about the camera y axis by
+    U(+-10 deg) (x' = c x + s z, z' = -s x + c z, theta' = theta + a), shift of
+    x and z by U(+-4 m); 2D boxes re-projected with the sequence's P2."""
+    u = torch.rand(5, generator=gen, dtype=torch.float64)   # always 5 draws: the stream does not branch
+    if p <= 0 or float(u[0]) >= p:
+        return t
+    mirror = float(u[1]) < 0.5
+    a = (2 * float(u[2]) - 1) * math.radians(10.0)
+    sx, sz = (2 * float(u[3]) - 1) * 4.0, (2 * float(u[4]) - 1) * 4.0
+    ca, sa = math.cos(a), math.sin(a)
+
+    def move(b3: torch.Tensor) -> torch.Tensor:
+        b = b3.double()
+        x, z, th = b[..., 0], b[..., 2], b[..., 6]
+        b = b.clone()
+        if mirror:
+            x, th = -x, math.pi - th
+        b[..., 0] = ca * x + sa * z + sx
+        b[..., 2] = -sa * x + ca * z + sz
+        b[..., 6] = wrap_angle(th + a)
+        return b.float()
+
+    c = object.__new__(T)
+    c.__dict__.update(t.__dict__)
+    c.det3, c.trk3 = move(t.det3), move(t.trk3)
+    c.det2, c.trk2 = project_2d(c.det3, t.p2), project_2d(c.trk3, t.p2)
     return c
 
 
@@ -170,15 +277,15 @@ def batch_forward(model: M.AutoSelectMOT, batch: List[T], gate: float, det_keep:
     ot = np.concatenate([[0], np.cumsum(mt)]).astype(int)
     od = np.concatenate([[0], np.cumsum(nd)]).astype(int)
     out = {"ft": ft, "fd": fd, "ot": ot, "od": od}
-    sel = model.cfg.selection
-    if sel == "frame":
+    heads = model.select if hasattr(model, "select") else None
+    if hasattr(heads, "frame"):
         taus = []
         for k in range(len(batch)):
             allf = torch.cat([ft[ot[k]:ot[k + 1]], fd[od[k]:od[k + 1]]])
             g = allf.max(0).values if allf.shape[0] else torch.zeros(ft.shape[1])
             taus.append(model.select.frame(g.unsqueeze(0)).reshape(1))
         out["tau"] = torch.cat(taus)
-    elif sel == "instance":
+    if hasattr(heads, "instance"):
         gs = []
         for k in range(len(batch)):
             f_d = fd[od[k]:od[k + 1]]
@@ -205,8 +312,9 @@ def batch_forward(model: M.AutoSelectMOT, batch: List[T], gate: float, det_keep:
     out["fid_t"], out["fid_d"] = fid_t, fid_d
     a = edge.float()
     ht, hd = ft, fd
+    geo = M.geometry(trk3, lens, det3) if model.gnn.uses_geo else None
     layers = []
-    for layer, emlp in zip(model.gnn.layers, model.gnn.edges):
+    for layer, emlp, with_geo in zip(model.gnn.layers, model.gnn.edges, model.gnn.edge_geo):
         lin_s = getattr(layer, "self")
         wt, wd = layer.neighbor(ht), layer.neighbor(hd)            # W h (no bias)
         msg_t = a @ wd - a.sum(1, keepdim=True) * wt               # sum_j A_ij W(h_j - h_i)
@@ -214,7 +322,11 @@ def batch_forward(model: M.AutoSelectMOT, batch: List[T], gate: float, det_keep:
         ht = F.relu(lin_s(ht) + msg_t)
         hd = F.relu(lin_s(hd) + msg_d)
         l0, l2 = emlp[0], emlp[2]
-        e = F.relu((ht @ l0.weight.t()).unsqueeze(1) - (hd @ l0.weight.t()).unsqueeze(0) + l0.bias)
+        w_h = l0.weight[:, :ht.shape[1]]
+        e = (ht @ w_h.t()).unsqueeze(1) - (hd @ w_h.t()).unsqueeze(0) + l0.bias
+        if with_geo:
+            e = e + geo @ l0.weight[:, ht.shape[1]:].t()
+        e = F.relu(e)
         z = (e @ l2.weight.t()).squeeze(2) + l2.bias               # [M, N] logits
         a = torch.sigmoid(z) * edge.float()
         layers.append((ht, hd, z))
@@ -246,14 +358,14 @@ def triplet(ht, hd, same, frame_mask, margin=1.0):
 
 def batch_loss(model, batch: List[T], gate: float):
     out = batch_forward(model, batch, gate)
-    sel = model.cfg.selection
+    heads = model.select if hasattr(model, "select") else None
     terms = {}
-    if sel == "frame":
+    if hasattr(heads, "frame"):
         keep = torch.tensor([b.det3.shape[0] > 0 for b in batch])
         target = torch.tensor([b.tau for b in batch], dtype=torch.float32)
         if bool(keep.any()):
             terms["tau"] = ((out["tau"][keep] - target[keep]) ** 2).mean()
-    elif sel == "instance":
+    if hasattr(heads, "instance"):
         lab = torch.cat([b.label for b in batch])
         ok = lab >= 0
         if bool(ok.any()):
@@ -278,18 +390,34 @@ def batch_loss(model, batch: List[T], gate: float):
 # metadata / writing
 # --------------------------------------------------------------------------
 
-def metadata(cls: str, selection: str, tr: Dict) -> Dict[str, str]:
-    md = {"format": "autoselect-mot", "version": "1", "class": cls, "selection": selection}
-    for k in ("history", "min_hits", "max_age", "crop_size", "num_points"):
+def metadata(cls: str, selection: str, tr: Dict, geo: bool) -> Dict[str, str]:
+    v2 = geo or tr.get("selection_gates", "all") != "all" or tr.get("report_score", "detection") != "detection"
+    md = {"format": "autoselect-mot", "version": "2" if v2 else "1", "class": cls, "selection": selection}
+    for k in INT_KEYS:
         md[k] = str(int(tr[k]))
     for k in ("lambda_threshold", "score_threshold", "edge_gate_m", "affinity_threshold"):
         md[k] = repr(float(tr[k]))
+    for k in STRING_KEYS:
+        if k in tr:
+            md[k] = tr[k]
     return md
 
 
-def write(model: M.AutoSelectMOT, path: str, md: Dict[str, str]):
+def parse_setting(key: str, value: str):
+    if key in STRING_KEYS:
+        return value
+    return int(value) if key in INT_KEYS else float(value)
+
+
+def selection_state_dict(model: M.AutoSelectMOT, selection: str) -> Dict[str, torch.Tensor]:
+    """The trained tensors of one selection's file: the other heads dropped."""
+    return {k: v for k, v in model.state_dict().items()
+            if not k.startswith("select.") or k.startswith(f"select.{selection}.")}
+
+
+def write(sd: Dict[str, torch.Tensor], path: str, md: Dict[str, str]):
     import export as E
-    sd = E.clean_state_dict(model.state_dict())
+    sd = E.clean_state_dict(sd)
     os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
     stwrite.save(sd, path, md)
     stwrite.check_roundtrip(sd, path, md)
@@ -297,31 +425,50 @@ def write(model: M.AutoSelectMOT, path: str, md: Dict[str, str]):
 
 # --------------------------------------------------------------------------
 
-def train(cls: str, selection: str, seed: int, epochs: int, args, tr: Dict = None, log=print) -> M.AutoSelectMOT:
+def batches(data: List[T], order: List[int], size: int):
+    for s in range(0, len(order), size):
+        yield [data[i] for i in order[s:s + size]]
+
+
+def validation_loss(model: M.AutoSelectMOT, val: List[T], size: int) -> float:
+    """Mean batch loss on the inner validation frames (no augmentation)."""
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for batch in batches(val, list(range(len(val))), size):
+            loss, _ = batch_loss(model, batch, TRAIN_GATE_M)
+            total += float(loss)
+            count += 1
+    return total / max(1, count)
+
+
+def train(cls: str, heads: List[str], seed: int, epochs: int, args, tr: Dict, log=print) -> M.AutoSelectMOT:
+    """Trains on the inner training part of the sequences ``args.fit``;
+    returns the model at the epoch with the lowest inner validation loss."""
     torch.manual_seed(seed)
     np.random.seed(seed)
-    tr = tracker_settings(cls, selection) if tr is None else tr
-    frames = D.load(cls, D.FIT, tr["history"], TRAIN_MAX_AGE)
+    frames = D.load(cls, args.fit.split(","), tr["history"], TRAIN_MAX_AGE)
     frames = [f for f in frames if len(f.det3) + len(f.trk_len) > 0]
+    fit, val = D.inner_split(frames, tr["history"])
     if args.max_frames:
-        frames = frames[:args.max_frames]
-    model = M.AutoSelectMOT(model_cfg(selection, args), M.TrackerCfg(**{k: tr[k] for k in (
-        "history", "lambda_threshold", "score_threshold", "edge_gate_m", "affinity_threshold", "min_hits",
-        "max_age", "crop_size", "num_points")}))
-    set_norm(model, frames)
-    data = [T(f) for f in frames]
+        fit, val = fit[:args.max_frames], val[:args.max_frames]
+    model = make_model(heads, args, tr)
+    set_norm(model, fit)
+    data = [T(f) for f in fit]
+    val_data = [T(f) for f in val]
+    log(f"{len(data)} training frames, {len(val_data)} inner validation frames")
     params = [p for n, p in model.named_parameters() if not n.startswith("norm.")]
     opt = torch.optim.Adam(params, lr=args.lr)
     steps_per_epoch = (len(data) + args.batch - 1) // args.batch
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs * steps_per_epoch))
     gen = torch.Generator().manual_seed(seed)
-    model.train()
+    best = (float("inf"), 0, None)
     t0 = time.time()
     for ep in range(epochs):
+        model.train()
         perm = torch.randperm(len(data), generator=gen).tolist()
         agg: Dict[str, float] = {}
-        for s in range(steps_per_epoch):
-            batch = [truncate(data[i], gen, args.truncate) for i in perm[s * args.batch:(s + 1) * args.batch]]
+        for batch in batches(data, perm, args.batch):
+            batch = [truncate(augment(t, gen, args.augment), gen, args.truncate) for t in batch]
             loss, terms = batch_loss(model, batch, TRAIN_GATE_M)
             opt.zero_grad()
             loss.backward()
@@ -330,54 +477,21 @@ def train(cls: str, selection: str, seed: int, epochs: int, args, tr: Dict = Non
             sched.step()
             for k, v in terms.items():
                 agg[k] = agg.get(k, 0.0) + v / steps_per_epoch
+        model.eval()
+        vl = validation_loss(model, val_data, args.batch)
+        if vl < best[0]:
+            best = (vl, ep + 1, {k: v.clone() for k, v in model.state_dict().items()})
         log(f"epoch {ep + 1}/{epochs} " + " ".join(f"{k} {v:.4f}" for k, v in sorted(agg.items())) +
-            f"  ({time.time() - t0:.0f} s)")
+            f"  val {vl:.4f}  ({time.time() - t0:.0f} s)")
+    model.load_state_dict(best[2])
+    log(f"kept epoch {best[1]} (inner validation loss {best[0]:.4f})")
     model.eval()
     return model
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--class", dest="cls", default="Car")
-    ap.add_argument("--selection", required=True, choices=("frame", "instance", "none"))
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--epochs", type=int, default=20)
-    ap.add_argument("--truncate", type=float, default=0.3, help="probability of truncating a tracklet's history")
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--lstm", type=int, default=32)
-    ap.add_argument("--gnn", type=int, default=64)
-    ap.add_argument("--edge", type=int, default=32)
-    ap.add_argument("--layers", type=int, default=3)
-    ap.add_argument("--instance-concat", type=int, default=0,
-                    help="instance head input [f_j ; max_i f_i] (2D) instead of max(f_j, max_i f_i)")
-    ap.add_argument("--max-frames", type=int, default=0, help="debug: train on the first K frames only")
-    ap.add_argument("--meta", action="append", default=[], help="key=value overriding a tracker setting")
-    ap.add_argument("--out", required=True)
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    torch.use_deterministic_algorithms(True)
-    tr = tracker_settings(args.cls, args.selection)
-    for kv in args.meta:
-        k, _, v = kv.partition("=")
-        tr[k] = int(v) if k in ("history", "min_hits", "max_age", "crop_size", "num_points") else float(v)
-    t0 = time.time()
-    model = train(args.cls, args.selection, args.seed, args.epochs, args, tr)
-    if float(tr.get("tau_offset", 0.0)) != 0.0:
-        # frame-level calibration (tools/train/tune.py with_tau_offset): tau' = tau + offset
-        import tune
-        sd = tune.with_tau_offset(model.state_dict(), float(tr["tau_offset"]))
-        model.load_state_dict(sd)
-    write(model, args.out, metadata(args.cls, args.selection, tr))
-    print(f"wrote {args.out} ({os.path.getsize(args.out)} bytes) in {time.time() - t0:.0f} s")
-
-
-if __name__ == "__main__":
-    main()
-
-
 def selfcheck(model: M.AutoSelectMOT, frames: List[D.Frame], gate: float) -> float:
-    """Max abs difference between batch_forward and the reference forward."""
+    """Max abs difference between batch_forward and the reference forward
+    (``python tools/train/train.py --selfcheck W`` runs it on hold-out frames)."""
     worst = 0.0
     with torch.no_grad():
         for fr in frames:
@@ -386,7 +500,8 @@ def selfcheck(model: M.AutoSelectMOT, frames: List[D.Frame], gate: float) -> flo
                    "det.box2d": t.det2}
             ref = model(inp)
             keep = ref["out.keep"].bool()
-            out = batch_forward(model, [t], gate, [keep])
+            in_graph = None if model.tracker.selection_gates == "births" else [keep]
+            out = batch_forward(model, [t], gate, in_graph)
             worst = max(worst, float((out["ft"] - ref["out.trk.feat"]).abs().max()) if out["ft"].numel() else 0)
             worst = max(worst, float((out["fd"] - ref["out.det.feat"]).abs().max()) if out["fd"].numel() else 0)
             if "tau" in out:
@@ -397,3 +512,56 @@ def selfcheck(model: M.AutoSelectMOT, frames: List[D.Frame], gate: float) -> flo
             if a.numel():
                 worst = max(worst, float((a - ref["out.affinity"]).abs().max()))
     return worst
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--class", dest="cls", default="Car")
+    ap.add_argument("--heads", default="frame,instance", help="selection heads trained together")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=8)
+    ap.add_argument("--fit", default=",".join(D.FIT), help="training sequences (cross-validation fold)")
+    ap.add_argument("--truncate", type=float, default=0.3, help="probability of truncating a tracklet's history")
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--lstm", type=int, default=32)
+    ap.add_argument("--gnn", type=int, default=64)
+    ap.add_argument("--edge", type=int, default=32)
+    ap.add_argument("--layers", type=int, default=3)
+    ap.add_argument("--augment", type=float, default=0.8, help="probability of the rigid BEV transform of a frame")
+    ap.add_argument("--geo", type=int, default=1, help="geometric edge features g_ij (contract v2)")
+    ap.add_argument("--instance-concat", type=int, default=0,
+                    help="instance head input [f_j ; max_i f_i] (2D) instead of max(f_j, max_i f_i)")
+    ap.add_argument("--max-frames", type=int, default=0, help="debug: train on the first K frames only")
+    ap.add_argument("--meta", action="append", default=[], help="key=value overriding a tracker setting")
+    ap.add_argument("--out-dir", help="writes <class>_{frame,instance,none}.safetensors here")
+    ap.add_argument("--selfcheck", metavar="W", help="compare the training forward with the reference on W and exit")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    if args.selfcheck:
+        model = M.load_contract_file(args.selfcheck)
+        frames = D.load(args.cls, D.HELDOUT[:1], model.tracker.history)
+        print(f"max abs difference {selfcheck(model, frames, model.tracker.edge_gate_m):.3g}")
+        return
+    if not args.out_dir:
+        ap.error("--out-dir is required")
+    heads = [h for h in args.heads.split(",") if h]
+    assert all(h in ("frame", "instance") for h in heads), heads
+    overrides = dict(kv.split("=", 1) for kv in args.meta)
+    t0 = time.time()
+    model = train(args.cls, heads, args.seed, args.epochs, args, tracker_settings(args.cls, "none"))
+    import tune
+    os.makedirs(args.out_dir, exist_ok=True)
+    for sel in heads + ["none"]:
+        tr = tracker_settings(args.cls, sel)
+        tr.update({k: parse_setting(k, v) for k, v in overrides.items()})
+        # frame-level calibration (tools/train/tune.py): tau' = tau + tau_offset
+        sd = tune.with_tau_offset(selection_state_dict(model, sel), float(tr.get("tau_offset", 0.0)))
+        path = os.path.join(args.out_dir, f"{args.cls.lower()}_{sel}.safetensors")
+        write(sd, path, metadata(args.cls, sel, tr, bool(args.geo)))
+        print(f"wrote {path} ({os.path.getsize(path)} bytes) after {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

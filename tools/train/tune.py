@@ -1,18 +1,34 @@
-"""Tune the tracker settings of a trained model on the TRAINING (FIT) sequences.
+"""Tune the tracker settings of a trained model with the project's own tools.
 
     python tools/train/tune.py --weights /tmp/car_frame.safetensors \
-        --grid affinity_threshold=0.3,0.5,0.7 --grid min_hits=1,2,3 --grid max_age=2,3
+        --grid tau_offset=0,1,2 --grid affinity_threshold=0.3,0.5
 
-Runs the Python tracker (track.py, MODEL.md section 6) with every combination
-of the grid on data.FIT and prints the simplified MOTA and the selection
-measure of each, best MOTA last. Never touches the hold-out sequences.
+Every combination of the grid is run with the release engine
+(`target/release/autoselect track`, then `autoselect eval`, the project's
+AB3DMOT-protocol evaluator) on the inner validation part of the training
+sequences (data.inner_split: the first data.VAL_FRAC of each data.FIT
+sequence), never on the hold-out. Keys the CLI can override are passed as
+`--key value`; the others (`tau_offset`, `selection_gates`, `report_score`)
+go into a temporary copy of the weights file. The score of a row is the mean
+of sAMOTA and MOTA over 3D IoU 0.25 and 0.7; rows are printed best last.
+
+`AUTOSELECT_BIN` overrides the engine binary. The engine steps frames 0..count-1 of a seqmap line and refuses records past
+them, so the validation view is a temporary data directory with the head of
+each detection and label file (and the calibration linked).
+
+`--write OUT --set key=value ...` instead rewrites the file's metadata (and
+applies a `tau_offset`) to OUT.
 """
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import os
+import subprocess
 import sys
+import tempfile
+from typing import Dict, List
 
 import torch
 
@@ -20,14 +36,18 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "reference"))
 import data as D  # noqa: E402
-import model as M  # noqa: E402
-import track  # noqa: E402
+import stwrite  # noqa: E402
+
+ENGINE = os.environ.get("AUTOSELECT_BIN", os.path.join(D.REPO, "target", "release", "autoselect"))
+CLI_KEYS = ("min_hits", "max_age", "history", "lambda_threshold", "edge_gate_m", "affinity_threshold",
+            "score_threshold")
+EVAL_IOUS = ("0.25", "0.7")
 
 
 def with_tau_offset(sd, offset: float):
     """tau_offset (frame selection only): adds a constant to the bias of the
     last Linear of select.frame, i.e. tau' = tau + offset (a calibration of the
-    frame-level threshold on the FIT sequences)."""
+    frame-level threshold)."""
     if offset == 0.0:
         return sd
     sd = dict(sd)
@@ -37,12 +57,73 @@ def with_tau_offset(sd, offset: float):
     return sd
 
 
+def rewrite(sd, md: Dict[str, str], path: str):
+    md = dict(md)
+    sd = with_tau_offset(sd, float(md.pop("tau_offset", "0")))
+    stwrite.save(sd, path, md)
+    stwrite.check_roundtrip(sd, path, md)
+
+
+def head_lines(src: str, dst: str, count: int, sep):
+    """Copies the lines of a KITTI file whose first field (the frame) is < count."""
+    with open(src) as f, open(dst, "w") as g:
+        for line in f:
+            p = line.split(sep, 1)
+            if p and p[0].strip() and int(p[0]) < count:
+                g.write(line)
+
+
+def validation_view(cls: str, seqs: List[str], root: str) -> str:
+    """The inner validation part as a data directory; returns its seqmap."""
+    counts = {s: D.inner_val_count(s) for s in seqs}
+    det_dir = os.path.join(root, "detections", "pointrcnn", cls)
+    os.makedirs(det_dir)
+    os.makedirs(os.path.join(root, "labels"))
+    os.makedirs(os.path.join(root, "calib"))
+    for s, k in counts.items():
+        head_lines(os.path.join(D.KITTI, "detections", "pointrcnn", cls, f"{s}.txt"),
+                   os.path.join(det_dir, f"{s}.txt"), k, ",")
+        head_lines(os.path.join(D.KITTI, "labels", f"{s}.txt"), os.path.join(root, "labels", f"{s}.txt"), k, None)
+        os.symlink(os.path.join(D.KITTI, "calib", f"{s}.txt"), os.path.join(root, "calib", f"{s}.txt"))
+    seqmap = os.path.join(root, "val.seqmap")
+    D.write_seqmap(seqmap, counts)
+    return seqmap
+
+
+def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str) -> Dict:
+    """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON."""
+    cmd = [ENGINE, "track", "--data", root, "--seqmap", seqmap, "--class", cls, "--out", out]
+    cmd += ["--tracker", "kalman"] if weights is None else ["--tracker", "autoselect", "--weights", weights]
+    for k, v in cli.items():
+        cmd.append(f"--{k.replace('_', '-')}={v}")
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    js = out + ".json"
+    subprocess.run([ENGINE, "eval", "--class", cls.lower(), "--seqmap", seqmap, "--labels",
+                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS), "--json", js, out],
+                   check=True, stdout=subprocess.DEVNULL)
+    with open(js) as f:
+        (per_iou,) = json.load(f).values()
+    return per_iou
+
+
+def score(per_iou: Dict) -> float:
+    return sum(per_iou[i]["sAMOTA"] + per_iou[i]["MOTA"] for i in EVAL_IOUS) / (2 * len(EVAL_IOUS))
+
+
+def row(desc: str, r: Dict) -> str:
+    return f"{desc}: score {100 * score(r):.2f} " + " ".join(
+        f"| IoU {i}: sAMOTA {100 * r[i]['sAMOTA']:.2f} MOTA {100 * r[i]['MOTA']:.2f} IDS {r[i]['IDS']} "
+        f"FP {r[i]['FP']} FN {r[i]['FN']}" for i in EVAL_IOUS)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights", required=True)
     ap.add_argument("--grid", action="append", default=[])
-    ap.add_argument("--seqs", default=",".join(D.FIT))
+    ap.add_argument("--seqs", default=",".join(D.FIT), help="training sequences whose inner validation part is used")
+    ap.add_argument("--holdout", default=",".join(D.HELDOUT), help="sequences tuning must never see")
     ap.add_argument("--set", action="append", default=[], help="with --write: key=value")
+    ap.add_argument("--kalman", action="store_true", help="also print the Kalman baseline's row")
     ap.add_argument("--write", default=None, help="rewrite the file's metadata (--set) to this path and exit")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -52,33 +133,37 @@ def main():
         md0 = dict(f.metadata())
     sd = load_file(args.weights)
     if args.write:
-        import stwrite
         md = dict(md0)
         md.update(dict(kv.split("=", 1) for kv in args.set))
-        sd = with_tau_offset(sd, float(md.pop("tau_offset", "0")))
-        stwrite.save(sd, args.write, md)
-        stwrite.check_roundtrip(sd, args.write, md)
+        rewrite(sd, md, args.write)
         print("wrote", args.write, md)
         return
     seqs = args.seqs.split(",")
-    assert not set(seqs) & set(D.HELDOUT), "tuning must not use the hold-out sequences"
+    if set(seqs) & set(args.holdout.split(",")):
+        sys.exit("tuning must not use the hold-out sequences")
     keys, vals = [], []
     for g in args.grid:
         k, _, v = g.partition("=")
         keys.append(k)
         vals.append(v.split(","))
     rows = []
-    for combo in itertools.product(*vals):
-        md = dict(md0)
-        md.update(dict(zip(keys, combo)))
-        sd2 = with_tau_offset(sd, float(md.pop("tau_offset", "0")))
-        model = M.from_state_dict(sd2, md)
-        r = track.evaluate(model, md["class"], seqs)
-        desc = " ".join(f"{k}={v}" for k, v in zip(keys, combo))
-        line = (f"{desc}: MOTA {r['mota']:.4f} idsw {r['idsw']} fp {r['mot_fp']} fn {r['mot_fn']} "
-                f"fp_removed {r['fp_removed']:.4f} tp_kept {r['tp_kept']:.4f}")
-        print(line, flush=True)
-        rows.append((r["mota"], line))
+    with tempfile.TemporaryDirectory() as td:
+        root = os.path.join(td, "data")
+        seqmap = validation_view(md0["class"], seqs, root)
+        if args.kalman:
+            print(row("kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"))))
+        for n, combo in enumerate(itertools.product(*vals)):
+            setting = dict(zip(keys, combo))
+            cli = {k: v for k, v in setting.items() if k in CLI_KEYS}
+            in_file = {k: v for k, v in setting.items() if k not in CLI_KEYS}
+            weights = args.weights
+            if in_file:
+                weights = os.path.join(td, f"w{n}.safetensors")
+                rewrite(sd, {**md0, **in_file}, weights)
+            r = run_engine(md0["class"], weights, cli, root, seqmap, os.path.join(td, f"out{n}"))
+            line = row(" ".join(f"{k}={v}" for k, v in setting.items()), r)
+            print(line, flush=True)
+            rows.append((score(r), line))
     rows.sort()
     print("best:", rows[-1][1])
 

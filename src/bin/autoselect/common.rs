@@ -1,88 +1,19 @@
 //! Shared pieces of the `track`, `eval` and `sweep` subcommands: default
-//! paths, the data-directory layout, the CLI error type, and the table/JSON
-//! output of evaluation reports.
+//! paths, the criterion and IoU arguments, and the JSON output of
+//! evaluation reports.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use autoselect::eval::{Criterion, EvalError, EvalReport};
-use autoselect::kitti::{KittiError, ObjectClass};
-use thiserror::Error;
+use autoselect::kitti::eval::{Criterion, EvalReport, SummaryValue};
+use autoselect::sensor::ObjectClass;
 
 /// Default data directory (relative to the working directory, i.e. the
 /// crate root when run from the repository).
 pub const DEFAULT_DATA: &str = "../shared/data/kitti";
 
-/// Errors of the tracking/evaluation subcommands. File-level errors carry
+/// The subcommands' error type is the runner's: file-level errors carry
 /// the file and line from the library.
-#[derive(Debug, Error)]
-pub enum CliError {
-    #[error(transparent)]
-    Kitti(#[from] KittiError),
-    #[error(transparent)]
-    Eval(#[from] EvalError),
-    #[error(transparent)]
-    Engine(#[from] autoselect::Error),
-    #[error("sequence {sequence} frame {frame}: tracker failed: {message}")]
-    Tracker {
-        sequence: String,
-        frame: u32,
-        message: String,
-    },
-    #[error("{}: {action}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        action: &'static str,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{0}")]
-    Usage(String),
-}
-
-/// The directory layout of a KITTI data directory like `../shared/data/kitti`.
-#[derive(Clone, Debug)]
-pub struct DataLayout {
-    pub root: PathBuf,
-}
-
-impl DataLayout {
-    pub fn new(root: &Path) -> Self {
-        DataLayout {
-            root: root.to_path_buf(),
-        }
-    }
-    pub fn detections(&self, class: ObjectClass, seq: &str) -> PathBuf {
-        self.root
-            .join("detections/pointrcnn")
-            .join(class.kitti_name())
-            .join(format!("{seq}.txt"))
-    }
-    pub fn calib(&self, seq: &str) -> PathBuf {
-        self.root.join("calib").join(format!("{seq}.txt"))
-    }
-    /// `velodyne/NNNN/FFFFFF.bin` (optional; absent in the shared data).
-    #[allow(dead_code)]
-    pub fn velodyne(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root
-            .join("velodyne")
-            .join(seq)
-            .join(format!("{frame:06}.bin"))
-    }
-    /// `images/NNNN/FFFFFF.png` (optional).
-    #[allow(dead_code)]
-    pub fn image(&self, seq: &str, frame: u32) -> PathBuf {
-        self.root
-            .join("images")
-            .join(seq)
-            .join(format!("{frame:06}.png"))
-    }
-    pub fn default_seqmap(&self) -> PathBuf {
-        self.root.join("splits/train.seqmap")
-    }
-    pub fn labels(&self) -> PathBuf {
-        self.root.join("labels")
-    }
-}
+pub use autoselect::kitti::runner::{DataLayout, RunError as CliError};
 
 /// Parses a class name for clap (`car`, `Car`, ...).
 pub fn parse_class(s: &str) -> Result<ObjectClass, String> {
@@ -132,33 +63,18 @@ pub fn check_ious(ious: &[f64]) -> Result<(), CliError> {
     Ok(())
 }
 
-/// JSON object of one report: keys `sAMOTA AMOTA AMOTP MOTA MOTP MODA IDS
-/// FRAG FP FN TP recall precision best_threshold` (fractions, not percent),
-/// plus `MT PT ML` (fractions of the scored trajectories), `criterion` and
-/// `iou`.
+/// JSON object of one report: the keys and values of
+/// [`EvalReport::summary`].
 pub fn report_json(r: &EvalReport) -> serde_json::Value {
-    let m = &r.best;
-    serde_json::json!({
-        "sAMOTA": r.samota,
-        "AMOTA": r.amota,
-        "AMOTP": r.amotp,
-        "MOTA": m.mota,
-        "MOTP": m.motp,
-        "MODA": m.moda,
-        "IDS": m.ids,
-        "FRAG": m.frag,
-        "FP": m.fp,
-        "FN": m.fn_,
-        "TP": m.tp,
-        "recall": m.recall,
-        "precision": m.precision,
-        "best_threshold": r.best_threshold,
-        "MT": m.mt,
-        "PT": m.pt,
-        "ML": m.ml,
-        "criterion": match r.criterion { Criterion::Iou3d => "3d", Criterion::Iou2d => "2d" },
-        "iou": r.min_overlap,
-    })
+    let fields = r.summary().into_iter().map(|(key, value)| {
+        let value = match value {
+            SummaryValue::Fraction(v) => serde_json::json!(v),
+            SummaryValue::Count(n) => serde_json::json!(n),
+            SummaryValue::Name(name) => serde_json::json!(name),
+        };
+        (key.to_string(), value)
+    });
+    serde_json::Value::Object(fields.collect())
 }
 
 /// Writes a JSON value to a file (pretty, trailing newline), atomically.

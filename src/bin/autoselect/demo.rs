@@ -1,5 +1,5 @@
 //! `autoselect demo`: the README's first command. Runs the shipped weights
-//! on the built-in synthetic scene ([`autoselect::scene`]) and prints the
+//! on the built-in synthetic scene ([`autoselect::kitti::scene`]) and prints the
 //! selection statistics, the 3D-MOT evaluation of AutoSelect against the
 //! Kalman baseline and against no selection, and the throughput. Needs no
 //! file beyond the weights.
@@ -7,16 +7,16 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use autoselect::eval::{self, Criterion, TrackerBox};
-use autoselect::geometry::{project_to_image, Box3d};
-use autoselect::kitti::ObjectClass;
-use autoselect::record::{InputDetection, InputFrame, OutputFrame, RecordWriter};
-use autoselect::scene::{true_positives, Scene, SceneConfig, SelectionStats};
+use autoselect::io::record::{OutputFrame, RecordedDetection, RecordedFrame};
+use autoselect::kitti::eval::{self, Criterion, TrackerBox};
+use autoselect::kitti::scene::{true_positives, Scene, SceneConfig, SelectionStats};
+use autoselect::pipeline::geometry::{project_to_image, Box3d};
+use autoselect::sensor::ObjectClass;
 use autoselect::session::{Session, Weights};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::common::{CliError, DataLayout};
-use crate::tracker::{track_sequence, SequenceInput, TrackerKind, TrackerOptions};
+use autoselect::kitti::runner::{track_sequence, SequenceInput, TrackerKind, TrackerOptions};
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
@@ -48,24 +48,13 @@ struct Run {
     seconds: f64,
 }
 
-fn io_error<'a>(
-    path: &'a Path,
-    action: &'static str,
-) -> impl FnOnce(std::io::Error) -> CliError + 'a {
-    move |source| CliError::Io {
-        path: path.to_path_buf(),
-        action,
-        source,
-    }
-}
-
 /// The scene's frame `f` as tracker input (detections and calibration).
-fn scene_input(scene: &Scene, f: usize) -> InputFrame {
-    InputFrame {
+fn scene_input(scene: &Scene, f: usize) -> RecordedFrame {
+    RecordedFrame {
         detections: scene.frames[f]
             .detections
             .iter()
-            .map(InputDetection::from)
+            .map(RecordedDetection::from)
             .collect(),
         calib: Some(scene.calib.clone()),
         image: None,
@@ -108,14 +97,9 @@ fn run_learned(
     let weights = Weights::read(weights)?;
     let config = weights.model.config().clone();
     let mut session = Session::new(weights, config, threads)?;
-    let mut writer = match record {
-        Some(path) => {
-            let file = std::fs::File::create(path).map_err(io_error(path, "cannot create"))?;
-            let sink = std::io::BufWriter::new(file);
-            Some(RecordWriter::new(sink, session.settings()).map_err(io_error(path, "write"))?)
-        }
-        None => None,
-    };
+    if let Some(path) = record {
+        session.record_to(path)?;
+    }
     let mut run = Run {
         boxes: Vec::with_capacity(scene.frames.len()),
         stats: SelectionStats::default(),
@@ -132,18 +116,20 @@ fn run_learned(
     for (f, frame) in scene.frames.iter().enumerate() {
         let input = scene_input(scene, f);
         let start = Instant::now();
-        let output = OutputFrame::from(session.step(&input).map_err(|e| CliError::Tracker {
-            sequence: scene.name.clone(),
-            frame: f as u32,
-            message: e.to_string(),
-        })?);
+        let output =
+            OutputFrame::from(
+                session
+                    .step_recorded(&input)
+                    .map_err(|e| CliError::Tracker {
+                        sequence: scene.name.clone(),
+                        frame: f as u32,
+                        source: Box::new(e.into()),
+                    })?,
+            );
         run.seconds += start.elapsed().as_secs_f64();
         let boxes: Vec<_> = frame.detections.iter().map(|d| d.box3d).collect();
         run.stats
             .add_frame(&true_positives(&boxes, &frame.gt), &output.keep);
-        if let (Some(w), Some(path)) = (writer.as_mut(), record) {
-            w.frame(&input, &output).map_err(io_error(path, "write"))?;
-        }
         run.boxes.push(tracker_boxes(&output, scene));
         bar.set_message(format!("{} tracks", output.tracks.len()));
         bar.inc(1);
@@ -151,12 +137,11 @@ fn run_learned(
     bar.finish_and_clear();
     let reported: usize = run.boxes.iter().map(Vec::len).sum();
     println!("  {label}: {total} frames tracked, {reported} boxes reported");
-    if let (Some(w), Some(path)) = (writer, record) {
-        let (_, digest) = w.finish().map_err(io_error(path, "write"))?;
+    if let (Some(digest), Some(path)) = (session.finish_recording()?, record) {
         println!(
             "  recorded {total} frames to {} (outputs SHA-256 {})",
             path.display(),
-            autoselect::sha256::hex(&digest)
+            autoselect::io::sha256::hex(&digest)
         );
     }
     Ok(run)

@@ -1,11 +1,15 @@
 //! `autoselect eval`: the KITTI 3D-MOT evaluation (AB3DMOT protocol) of a
 //! results directory, as a Table-1 style table and optionally JSON.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use autoselect::eval::{format_table, load_split, EvalReport, Evaluator, ProtocolParams};
-use autoselect::kitti::{self, ObjectClass};
+use autoselect::kitti;
+use autoselect::kitti::eval::{
+    evaluate_split, format_sweep_csv, format_table, format_threshold_free_table, EvalReport,
+    ProtocolParams,
+};
+use autoselect::sensor::ObjectClass;
 
 use crate::common::{
     check_ious, iou_key, parse_class, report_json, write_json, CliError, CriterionArg, DEFAULT_DATA,
@@ -41,6 +45,15 @@ pub struct EvalArgs {
     /// Write the metrics as JSON: {class: {iou: {sAMOTA, AMOTA, ...}}}.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write every row's confidence sweep as CSV for `autoselect plot sweep`:
+    /// class,iou,threshold,recall,sMOTA,MOTA,MOTP,FP,FN,IDS.
+    #[arg(long)]
+    pub curve_csv: Option<PathBuf>,
+    /// Also report MOTA at this fixed track-score threshold (one chosen
+    /// beforehand, e.g. on training sequences), beside MOTA with no
+    /// threshold and at the best threshold found on the evaluated data.
+    #[arg(long, allow_hyphen_values = true)]
+    pub score_threshold: Option<f64>,
     /// Results directory (NNNN.txt a sequence, KITTI tracking format).
     pub results: PathBuf,
 }
@@ -55,26 +68,31 @@ pub fn run(args: &EvalArgs) -> Result<(), CliError> {
         .unwrap_or_else(|| root.join("splits/train.seqmap"));
     let seqmap = kitti::read_seqmap(&seqmap_path)?;
     let start = Instant::now();
-    let mut rows: Vec<(String, EvalReport)> = Vec::new();
-    for &class in &args.class {
-        let seqs = load_split(&labels, &args.results, &seqmap, class)?;
-        let ev = Evaluator::new(
-            &seqs,
-            class,
-            args.criterion.criterion(),
-            ProtocolParams {
-                reference_reaveraging: !args.stable_means,
-                ..ProtocolParams::default()
-            },
-        )?;
-        for &iou in &args.iou {
-            let r = ev.evaluate(iou)?;
-            rows.push((
-                format!("{class} ({} {})", args.criterion.name(), iou_key(iou)),
-                r,
-            ));
-        }
-    }
+    let reports = evaluate_split(
+        &labels,
+        &args.results,
+        &seqmap,
+        &args.class,
+        args.criterion.criterion(),
+        ProtocolParams {
+            reference_reaveraging: !args.stable_means,
+            fixed_score_threshold: args.score_threshold,
+            ..ProtocolParams::default()
+        },
+        &args.iou,
+    )?;
+    let rows: Vec<(String, EvalReport)> = reports
+        .into_iter()
+        .map(|r| {
+            let label = format!(
+                "{} ({} {})",
+                r.class,
+                args.criterion.name(),
+                iou_key(r.min_overlap)
+            );
+            (label, r)
+        })
+        .collect();
     let elapsed = start.elapsed().as_secs_f64();
     print_reports(&rows, args.curve);
     println!(
@@ -96,7 +114,20 @@ pub fn run(args: &EvalArgs) -> Result<(), CliError> {
         write_json(path, &serde_json::Value::Object(root))?;
         println!("wrote {}", path.display());
     }
+    if let Some(path) = &args.curve_csv {
+        write_curve_csv(path, &rows)?;
+        println!("wrote {}", path.display());
+    }
     Ok(())
+}
+
+fn write_curve_csv(path: &Path, rows: &[(String, EvalReport)]) -> Result<(), CliError> {
+    let reports: Vec<&EvalReport> = rows.iter().map(|(_, r)| r).collect();
+    std::fs::write(path, format_sweep_csv(&reports)).map_err(|source| CliError::Io {
+        path: path.to_path_buf(),
+        action: "cannot write",
+        source,
+    })
 }
 
 /// Prints the table, the confidence threshold each row's CLEAR metrics are
@@ -104,6 +135,8 @@ pub fn run(args: &EvalArgs) -> Result<(), CliError> {
 pub fn print_reports(rows: &[(String, EvalReport)], curve: bool) {
     let table_rows: Vec<(String, &EvalReport)> = rows.iter().map(|(l, r)| (l.clone(), r)).collect();
     print!("{}", format_table(&table_rows));
+    println!("\nWithout the oracle threshold:");
+    print!("{}", format_threshold_free_table(&table_rows));
     for (label, r) in rows {
         let m = &r.best;
         println!(

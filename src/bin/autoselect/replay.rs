@@ -1,14 +1,15 @@
 //! `autoselect replay`: re-runs a record's inputs with its weights and
 //! config and checks every output bit for bit (exit 0: identical, 1: a
-//! divergence, 2: an unreadable record or weights mismatch). Prints the
-//! SHA-256 of all replayed outputs and the first divergence, if any.
+//! divergence, 2: an unreadable or corrupted record or weights mismatch).
+//! Prints the SHA-256 of all replayed outputs and the first divergence, if
+//! any.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use autoselect::record::{first_divergence, OutputFrame, OutputHasher, Record};
+use autoselect::io::record::{first_divergence, OutputFrame, OutputHasher, Record};
+use autoselect::io::sha256::hex;
 use autoselect::session::{Session, Weights};
-use autoselect::sha256::hex;
 
 use crate::common::CliError;
 
@@ -51,11 +52,16 @@ pub fn run(args: &ReplayArgs) -> Result<ExitCode, CliError> {
     let mut hasher = OutputHasher::default();
     let mut first = None;
     for (f, (input, expected)) in record.frames.iter().enumerate() {
-        let got = OutputFrame::from(session.step(input).map_err(|e| CliError::Tracker {
-            sequence: args.file.display().to_string(),
-            frame: f as u32,
-            message: e.to_string(),
-        })?);
+        let got =
+            OutputFrame::from(
+                session
+                    .step_recorded(input)
+                    .map_err(|e| CliError::Tracker {
+                        sequence: args.file.display().to_string(),
+                        frame: f as u32,
+                        source: Box::new(e.into()),
+                    })?,
+            );
         hasher.add(&got);
         if first.is_none() {
             first = first_divergence(expected, &got).map(|d| (f, d));
@@ -73,6 +79,13 @@ pub fn run(args: &ReplayArgs) -> Result<ExitCode, CliError> {
             args.threads
         }
     );
+    if !record.is_checksummed() {
+        println!(
+            "note: a version-{} record has no checksums over its inputs and config, \
+             so a damaged input or config would read as a divergence",
+            record.version
+        );
+    }
     println!("outputs SHA-256: {}", hex(&digest));
     match first {
         None if digest == record.outputs_sha256 => {

@@ -5,8 +5,11 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use autoselect::eval::{build_sequence, EvalReport, EvalSequence, Evaluator, ProtocolParams};
-use autoselect::kitti::{self, Label, ObjectClass, TrackResult};
+use autoselect::kitti::eval::{
+    build_sequence, EvalReport, EvalSequence, Evaluator, ProtocolParams,
+};
+use autoselect::kitti::{self, Label, TrackResult};
+use autoselect::sensor::ObjectClass;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::common::{
@@ -14,9 +17,8 @@ use crate::common::{
     DEFAULT_DATA,
 };
 use crate::eval::print_reports;
-use crate::tracker::{
-    load_sequence_input, track_sequence, ConfigOverrides, SequenceInput, TrackerKind,
-    TrackerOptions,
+use autoselect::kitti::runner::{
+    load_sequence_input, track_sequence, SequenceInput, TrackerFlags, TrackerKind, TrackerOptions,
 };
 
 #[derive(clap::Args, Debug)]
@@ -65,7 +67,7 @@ pub struct SweepArgs {
     #[arg(long)]
     pub json: Option<PathBuf>,
     #[command(flatten)]
-    pub overrides: ConfigOverrides,
+    pub flags: TrackerFlags,
 }
 
 /// Round-trips results through the KITTI text format, so a sweep scores
@@ -115,9 +117,9 @@ pub fn run(args: &SweepArgs) -> Result<(), CliError> {
     for &thr in &args.thresholds {
         bar.set_prefix(format!("score >= {thr}"));
         let options = TrackerOptions {
-            score_threshold: Some(thr),
+            score_threshold: Some(thr as f32),
             weights: args.weights.clone(),
-            overrides: args.overrides.clone(),
+            flags: args.flags.clone(),
         };
         let mut seqs: Vec<EvalSequence> = Vec::with_capacity(seqmap.len());
         for ((entry, input), (gt_path, gt)) in seqmap.iter().zip(&inputs).zip(&gts) {

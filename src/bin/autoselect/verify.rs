@@ -5,8 +5,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use autoselect::case::{self, Case};
-use autoselect::{Model, Workspace};
+use autoselect::io::case::{self, Case};
+use autoselect::Model;
 
 use crate::common::CliError;
 
@@ -22,7 +22,7 @@ pub struct Args {
 
 pub fn run(args: &Args) -> Result<ExitCode, CliError> {
     let model = Model::load(&args.weights)?;
-    let mut ws = Workspace::new();
+    let mut ws = model.workspace();
     let mut all_passed = true;
     for path in &args.cases {
         let case = Case::load(path)?;

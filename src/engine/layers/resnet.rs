@@ -1,0 +1,564 @@
+//! torchvision-style ResNets of BasicBlocks (`appearance2d.backbone.`):
+//! conv1 7x7/2 + BatchNorm + ReLU, max pool 3/2, stages of blocks (the first
+//! block of every stage after the first strides 2), global average pool.
+//! Block counts and widths come from the tensor names and shapes, so
+//! ResNet-18, ResNet-34 and narrow variants all load. BatchNorm is folded
+//! in at load time. A batch of crops runs layer by layer: the stride-1 3x3
+//! convolutions by Winograd, the others by im2col + one GEMM, each split
+//! over the pool by output channels in fixed chunks.
+
+use super::{grow, Linear, Params};
+use crate::engine::kernels::{self, Planes, Window};
+use crate::engine::parallel;
+use crate::engine::winograd::{TileGrid, Variant};
+use crate::error::{Error, Result};
+use crate::limits;
+
+/// Input channels of the image crop (RGB).
+pub const IMAGE_CHANNELS: usize = 3;
+
+/// The Winograd variant of the stride-1 3x3 convolutions: F(4x4) needs
+/// 2.25x (3x3 maps) to 3.4x (11x11) fewer multiplies than direct, F(2x2)
+/// 1.3x to 2.25x; F(4x4) measured a little faster on ResNet-34 at 84x84
+/// and stays within the contract on every fixture (largest appearance2d
+/// error 1.6e-4 against 6.3e-5 by im2col and 3.4e-5 by F(2x2)).
+const WINOGRAD: Variant = Variant::F4x4;
+
+/// Fewer tiles than this (a lone crop's 6x6 and 3x3 maps) go by im2col:
+/// the products would have fewer rows than one SIMD micro-kernel, and
+/// the transformed filters (4x the direct ones) would be read for too
+/// little work. Measured on one 84x84 crop (1 thread, loaded machine):
+/// 60 ms with this rule, 470 ms by Winograd everywhere.
+const WINOGRAD_MIN_TILES: usize = 16;
+
+/// Floats a buffer of a batch of crops may hold (32 MB): about 30 crops of
+/// 84 x 84 through ResNet-34, one crop at the widest and largest limits.
+const BATCH_FLOATS: usize = 1 << 23;
+
+/// Output channels per parallel task of a convolution's products. Fixed,
+/// so the products' shapes, and so their bits, do not depend on the
+/// thread count.
+const CHANNEL_CHUNK: usize = 16;
+
+/// How a convolution computes.
+enum Method {
+    /// im2col (none for a pointwise stride-1 window) and one product.
+    Im2col,
+    /// Winograd with the filters transformed at load time,
+    /// `[n*n][c_out][c_in]`, for batches of at least
+    /// [`WINOGRAD_MIN_TILES`] tiles; im2col on `kernel` below.
+    Winograd(Vec<f32>),
+}
+
+/// A convolution with its BatchNorm folded in.
+struct Conv {
+    /// `[c_out, c_in * k * k]` with the folded bias.
+    kernel: Linear,
+    method: Method,
+    channels: usize,
+    size: usize,
+    stride: usize,
+    padding: usize,
+}
+
+/// Buffers of a convolution besides its input and output.
+#[derive(Default)]
+struct ConvScratch {
+    /// im2col planes or Winograd input tiles.
+    col: Vec<f32>,
+    /// Winograd products.
+    products: Vec<f32>,
+}
+
+impl Conv {
+    /// Loads `{name}.weight` (`[out, in, k, k]`, no bias, as torchvision)
+    /// and folds the BatchNorm at `{norm}`.
+    fn load(
+        params: &mut Params,
+        name: &str,
+        norm: &str,
+        geometry: (usize, usize, usize),
+        channels: usize,
+    ) -> Result<Self> {
+        let (size, stride, padding) = geometry;
+        let weight = params.tensor(
+            &format!("{name}.weight"),
+            &[None, Some(channels), Some(size), Some(size)],
+        )?;
+        let outputs = weight.shape()[0];
+        let (scale, shift) = params.batch_norm(norm, outputs)?;
+        let patch = channels * size * size;
+        let kernel = Linear::from_parts(weight.to_vec(), None, patch).fold(&scale, &shift);
+        let method = if (size, stride, padding) == (3, 1, 1) {
+            let filters = WINOGRAD.filters(kernel.weight(), outputs, channels);
+            Method::Winograd(filters)
+        } else {
+            Method::Im2col
+        };
+        Ok(Conv {
+            kernel,
+            method,
+            channels,
+            size,
+            stride,
+            padding,
+        })
+    }
+
+    fn outputs(&self) -> usize {
+        self.kernel.outputs()
+    }
+
+    fn window(&self, height: usize, width: usize) -> Window {
+        Window {
+            channels: self.channels,
+            height,
+            width,
+            kernel: self.size,
+            stride: self.stride,
+            padding: self.padding,
+        }
+    }
+
+    /// The largest buffer this convolution fills for one `h x w` image
+    /// (output, im2col planes, Winograd tiles or products), in floats, and
+    /// its output size.
+    fn floats_per_image(&self, (h, w): (usize, usize)) -> (usize, (usize, usize)) {
+        let window = self.window(h, w);
+        let (oh, ow) = window.output().unwrap_or((0, 0));
+        let output = self.outputs() * oh * ow;
+        let unfolded = match self.method {
+            Method::Winograd(_) => {
+                let tiles = WINOGRAD.elements() * TileGrid::new(WINOGRAD, 1, h, w).tiles();
+                (self.channels * tiles).max(self.outputs() * tiles)
+            }
+            Method::Im2col => window.patch_len() * oh * ow,
+        };
+        (output.max(unfolded), (oh, ow))
+    }
+
+    /// Writes the convolution of every image of `x` (laid out as
+    /// `planes`, each `h x w`) into `y` as `[c_out][images][oh * ow]`
+    /// and returns the output size. Runs on the pool, each task a fixed
+    /// slice of the work.
+    fn forward(
+        &self,
+        x: &[f32],
+        planes: Planes,
+        (h, w): (usize, usize),
+        scratch: &mut ConvScratch,
+        y: &mut Vec<f32>,
+    ) -> (usize, usize) {
+        let window = self.window(h, w);
+        let (oh, ow) = window
+            .output()
+            .expect("every window pads by (k - 1) / 2, so any size >= 1 fits");
+        let positions = planes.images * oh * ow;
+        let y = grow(y, self.outputs() * positions);
+        match &self.method {
+            Method::Winograd(filters)
+                if TileGrid::new(WINOGRAD, planes.images, h, w).tiles() >= WINOGRAD_MIN_TILES =>
+            {
+                self.winograd(filters, x, planes, (h, w), scratch, y)
+            }
+            _ => {
+                let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
+                let input: &[f32] =
+                    if pointwise && planes == Planes::channel_major(planes.images, h * w) {
+                        x
+                    } else {
+                        let col = grow(&mut scratch.col, window.patch_len() * positions);
+                        let work = positions;
+                        parallel::for_each_chunk(col, positions, work, |index, plane| {
+                            kernels::im2col_plane(x, window, planes, (oh, ow), index, plane)
+                        });
+                        col
+                    };
+                let (weight, bias) = (self.kernel.weight(), self.kernel.bias());
+                let k = window.patch_len();
+                let chunk = CHANNEL_CHUNK * positions;
+                parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
+                    let channels = i * CHANNEL_CHUNK..i * CHANNEL_CHUNK + y.len() / positions;
+                    kernels::planar_product(
+                        &weight[channels.start * k..channels.end * k],
+                        bias.map(|b| &b[channels]),
+                        input,
+                        positions,
+                        y,
+                    )
+                });
+            }
+        }
+        (oh, ow)
+    }
+
+    /// The stride-1 3x3 convolution by Winograd: input tiles per input
+    /// channel, one product per tile element and chunk of output channels,
+    /// output tiles per output channel.
+    fn winograd(
+        &self,
+        filters: &[f32],
+        x: &[f32],
+        planes: Planes,
+        (h, w): (usize, usize),
+        scratch: &mut ConvScratch,
+        y: &mut [f32],
+    ) {
+        let grid = TileGrid::new(WINOGRAD, planes.images, h, w);
+        let per_channel = WINOGRAD.elements() * grid.tiles();
+        let (c_in, c_out) = (self.channels, self.outputs());
+        let tiles = grow(&mut scratch.col, c_in * per_channel);
+        let products = grow(&mut scratch.products, c_out * per_channel);
+        let channel_planes = |c: usize| {
+            let start = c * planes.channel_stride;
+            &x[start..start + planes.images * h * w]
+        };
+        debug_assert_eq!(planes, Planes::channel_major(planes.images, h * w));
+        // Transforms cost ~10 operations per value; products `c_in` per value.
+        parallel::for_each_chunk(tiles, per_channel, 10 * per_channel, |c, out| {
+            WINOGRAD.input_channel(channel_planes(c), grid, out)
+        });
+        let chunk = CHANNEL_CHUNK * per_channel;
+        let tiles = &*tiles;
+        parallel::for_each_chunk(products, chunk, chunk * c_in, |i, out| {
+            WINOGRAD.products(filters, (c_out, c_in), tiles, i * CHANNEL_CHUNK, out)
+        });
+        let bias = self.kernel.bias().unwrap_or_default();
+        let plane = planes.images * h * w;
+        let products = &*products;
+        parallel::for_each_chunk(y, plane, 10 * per_channel, |c, out| {
+            let own = &products[c * per_channel..(c + 1) * per_channel];
+            WINOGRAD.output_channel(own, bias.get(c).copied().unwrap_or(0.0), grid, out)
+        });
+    }
+}
+
+struct Block {
+    conv1: Conv,
+    conv2: Conv,
+    downsample: Option<Conv>,
+}
+
+pub struct ResNet {
+    stem: Conv,
+    stages: Vec<Vec<Block>>,
+}
+
+const STEM: (usize, usize, usize) = (7, 2, 3);
+const POOL: (usize, usize, usize) = (3, 2, 1);
+
+/// Activation buffers of a batch of crops.
+#[derive(Default)]
+pub struct ResNetScratch {
+    x: Vec<f32>,
+    t: Vec<f32>,
+    u: Vec<f32>,
+    d: Vec<f32>,
+    conv: ConvScratch,
+}
+
+impl ResNet {
+    pub fn load(params: &mut Params, prefix: &str) -> Result<Self> {
+        let stem = Conv::load(
+            params,
+            &format!("{prefix}.conv1"),
+            &format!("{prefix}.bn1"),
+            STEM,
+            IMAGE_CHANNELS,
+        )?;
+        let mut channels = stem.outputs();
+        let mut stages = Vec::new();
+        while params.has(&format!(
+            "{prefix}.layer{}.0.conv1.weight",
+            stages.len() + 1
+        )) {
+            let stage = stages.len() + 1;
+            params.check_depth(
+                &format!("{prefix}.layer{stage}"),
+                stage,
+                limits::MAX_RESNET_STAGES,
+            )?;
+            let mut blocks = Vec::new();
+            while params.has(&format!(
+                "{prefix}.layer{stage}.{}.conv1.weight",
+                blocks.len()
+            )) {
+                let name = format!("{prefix}.layer{stage}.{}", blocks.len());
+                params.check_depth(&name, blocks.len() + 1, limits::MAX_RESNET_BLOCKS)?;
+                let stride = if stage > 1 && blocks.is_empty() { 2 } else { 1 };
+                let conv1 = Conv::load(
+                    params,
+                    &format!("{name}.conv1"),
+                    &format!("{name}.bn1"),
+                    (3, stride, 1),
+                    channels,
+                )?;
+                let width = conv1.outputs();
+                let conv2 = Conv::load(
+                    params,
+                    &format!("{name}.conv2"),
+                    &format!("{name}.bn2"),
+                    (3, 1, 1),
+                    width,
+                )?;
+                let downsample_name = format!("{name}.downsample.0");
+                // Only a stage's first block may change shape, so only it may
+                // carry a downsample; one anywhere else stays unused and is
+                // reported as unexpected.
+                let downsample =
+                    if blocks.is_empty() && params.has(&format!("{downsample_name}.weight")) {
+                        let norm = format!("{name}.downsample.1");
+                        Some(Conv::load(
+                            params,
+                            &downsample_name,
+                            &norm,
+                            (1, stride, 0),
+                            channels,
+                        )?)
+                    } else {
+                        None
+                    };
+                if downsample.as_ref().is_some_and(|d| d.outputs() != width) {
+                    return Err(Error::Shape {
+                        origin: params.file().origin().to_string(),
+                        tensor: format!("{downsample_name}.weight"),
+                        found: params
+                            .file()
+                            .shape(&format!("{downsample_name}.weight"))?
+                            .to_vec(),
+                        expected: format!("[{width}, {channels}, 1, 1]"),
+                    });
+                }
+                if downsample.is_none() && (stride != 1 || width != channels) {
+                    return Err(Error::MissingTensor {
+                        origin: params.file().origin().to_string(),
+                        tensor: format!("{downsample_name}.weight"),
+                    });
+                }
+                channels = width;
+                blocks.push(Block {
+                    conv1,
+                    conv2,
+                    downsample,
+                });
+            }
+            stages.push(blocks);
+        }
+        if stages.is_empty() {
+            return Err(Error::MissingTensor {
+                origin: params.file().origin().to_string(),
+                tensor: format!("{prefix}.layer1.0.conv1.weight"),
+            });
+        }
+        Ok(ResNet { stem, stages })
+    }
+
+    /// Channels of the pooled feature.
+    pub fn outputs(&self) -> usize {
+        self.stages
+            .last()
+            .and_then(|s| s.last())
+            .map_or(self.stem.outputs(), |b| b.conv2.outputs())
+    }
+
+    /// Block counts per stage, e.g. `[3, 4, 6, 3]` for ResNet-34.
+    pub fn layout(&self) -> Vec<usize> {
+        self.stages.iter().map(Vec::len).collect()
+    }
+
+    fn pool_window(&self, channels: usize, height: usize, width: usize) -> Window {
+        Window {
+            channels,
+            height,
+            width,
+            kernel: POOL.0,
+            stride: POOL.1,
+            padding: POOL.2,
+        }
+    }
+
+    /// Runs `count` normalised CHW crops of `size x size` (one after the
+    /// other in `crops`) and writes their pooled features
+    /// (`[count][outputs]`). The crops go through every layer together, as
+    /// one product per convolution split over the pool in fixed slices, in
+    /// batches of at most [`ResNet::batch_limit`] crops.
+    pub fn forward(
+        &self,
+        crops: &[f32],
+        count: usize,
+        size: usize,
+        scratch: &mut ResNetScratch,
+        out: &mut [f32],
+    ) {
+        let stride = IMAGE_CHANNELS * size * size;
+        let batch = self.batch_limit(size);
+        for (crops, out) in crops[..count * stride]
+            .chunks(batch * stride)
+            .zip(out.chunks_mut(batch * self.outputs()))
+        {
+            self.forward_batch(crops, crops.len() / stride, size, scratch, out);
+        }
+    }
+
+    /// Crops per batch: as many as keep every buffer of the batch within
+    /// 32 MB (at least one). It depends on the shapes only, so
+    /// which crops share a batch never depends on the thread count.
+    pub fn batch_limit(&self, size: usize) -> usize {
+        let (mut largest, (sh, sw)) = self.stem.floats_per_image((size, size));
+        let mut hw = self
+            .pool_window(self.stem.outputs(), sh, sw)
+            .output()
+            .unwrap_or((0, 0));
+        for block in self.stages.iter().flatten() {
+            let (first, mid) = block.conv1.floats_per_image(hw);
+            let (second, out) = block.conv2.floats_per_image(mid);
+            let skip = block
+                .downsample
+                .as_ref()
+                .map_or(0, |d| d.floats_per_image(hw).0);
+            largest = largest.max(first).max(second).max(skip);
+            hw = out;
+        }
+        (BATCH_FLOATS / largest.max(1)).max(1)
+    }
+
+    fn forward_batch(
+        &self,
+        crops: &[f32],
+        count: usize,
+        size: usize,
+        scratch: &mut ResNetScratch,
+        out: &mut [f32],
+    ) {
+        let ResNetScratch { x, t, u, d, conv } = scratch;
+        let input = Planes::image_major(count, IMAGE_CHANNELS, size * size);
+        let mut hw = self.stem.forward(crops, input, (size, size), conv, t);
+        let channels = self.stem.outputs();
+        let stem_len = channels * count * hw.0 * hw.1;
+        kernels::relu(&mut t[..stem_len]);
+        let pool = self.pool_window(channels, hw.0, hw.1);
+        let (ph, pw) = pool
+            .output()
+            .expect("every window pads by (k - 1) / 2, so any size >= 1 fits");
+        let pooled = grow(x, channels * count * ph * pw);
+        let (plane, pooled_plane) = (hw.0 * hw.1, ph * pw);
+        let stem_out = &t[..stem_len];
+        parallel::for_each_chunk(pooled, pooled_plane, plane * 9, |k, y| {
+            kernels::max_pool(&stem_out[k * plane..(k + 1) * plane], pool, ph, pw, y)
+        });
+        hw = (ph, pw);
+        for block in self.stages.iter().flatten() {
+            let planes = Planes::channel_major(count, hw.0 * hw.1);
+            let input_len = block.conv1.channels * count * hw.0 * hw.1;
+            let mid = block.conv1.forward(&x[..input_len], planes, hw, conv, t);
+            let mid_len = block.conv1.outputs() * count * mid.0 * mid.1;
+            kernels::relu(&mut t[..mid_len]);
+            let mid_planes = Planes::channel_major(count, mid.0 * mid.1);
+            let out_hw = block.conv2.forward(&t[..mid_len], mid_planes, mid, conv, u);
+            let out_len = block.conv2.outputs() * count * out_hw.0 * out_hw.1;
+            let identity: &[f32] = match &block.downsample {
+                Some(downsample) => {
+                    downsample.forward(&x[..input_len], planes, hw, conv, d);
+                    &d[..out_len]
+                }
+                None => &x[..out_len],
+            };
+            for (v, &skip) in u[..out_len].iter_mut().zip(identity) {
+                *v = (*v + skip).max(0.0);
+            }
+            std::mem::swap(x, u);
+            hw = out_hw;
+        }
+        let positions = hw.0 * hw.1;
+        let features = self.outputs();
+        // Planes run channel by channel, image by image; `out` is per image.
+        let means = grow(t, features * count);
+        kernels::mean_planes(&x[..features * count * positions], positions, means);
+        for (image, row) in out.chunks_exact_mut(features).take(count).enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = means[c * count + image];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::layers::test_support::file;
+
+    fn bn(prefix: &str, c: usize) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+        vec![
+            (format!("{prefix}.weight"), vec![c], vec![1.0; c]),
+            (format!("{prefix}.bias"), vec![c], vec![0.0; c]),
+            (format!("{prefix}.running_mean"), vec![c], vec![0.0; c]),
+            (
+                format!("{prefix}.running_var"),
+                vec![c],
+                vec![1.0 - 1e-5; c],
+            ),
+        ]
+    }
+
+    /// A one-channel ResNet with one block whose convolutions are all
+    /// "pick the centre pixel" kernels: every layer is the identity (plus
+    /// ReLU), so the network is relu, max pool, then `relu(x + x)` = 2x.
+    #[test]
+    fn identity_network_reduces_to_pooling() {
+        let mut centre7 = vec![0.0; 3 * 49];
+        centre7[24] = 1.0; // red channel, centre tap
+        let mut centre3 = vec![0.0; 9];
+        centre3[4] = 1.0;
+        let mut tensors = vec![
+            ("r.conv1.weight".to_string(), vec![1, 3, 7, 7], centre7),
+            (
+                "r.layer1.0.conv1.weight".to_string(),
+                vec![1, 1, 3, 3],
+                centre3.clone(),
+            ),
+            (
+                "r.layer1.0.conv2.weight".to_string(),
+                vec![1, 1, 3, 3],
+                centre3,
+            ),
+        ];
+        tensors.extend(bn("r.bn1", 1));
+        tensors.extend(bn("r.layer1.0.bn1", 1));
+        tensors.extend(bn("r.layer1.0.bn2", 1));
+        let refs: Vec<(&str, Vec<usize>, Vec<f32>)> = tensors
+            .iter()
+            .map(|(n, s, v)| (n.as_str(), s.clone(), v.clone()))
+            .collect();
+        let f = file(&refs);
+        let mut params = Params::new(&f);
+        let net = ResNet::load(&mut params, "r").unwrap();
+        params.finish().unwrap();
+        assert_eq!(net.layout(), vec![1]);
+        // 8x8 red channel with value r*8+c; stride-2 stem picks even pixels
+        // (4x4 of 16r'+2c'), pool 3/2 pad 1 keeps the max of each window.
+        let mut crop = vec![0.0; 3 * 64];
+        for (i, v) in crop[..64].iter_mut().enumerate() {
+            *v = i as f32;
+        }
+        let mut out = [0.0];
+        net.forward(&crop, 1, 8, &mut ResNetScratch::default(), &mut out);
+        // stem output s[i][j] = 16i + 2j (i, j < 4); pool output 2x2 takes
+        // windows rows {0,1},{1,2,3} x cols {0,1},{1,2,3}: maxima 18, 22, 50, 54.
+        let expected = 2.0 * (18.0 + 22.0 + 50.0 + 54.0) / 4.0;
+        assert!((out[0] - expected).abs() < 1e-4, "{} vs {expected}", out[0]);
+        // A batch of three: the same crop, it doubled (every layer is
+        // positively homogeneous) and zeros.
+        let batch: Vec<f32> = [1.0, 2.0, 0.0]
+            .iter()
+            .flat_map(|&k| crop.iter().map(move |v| v * k))
+            .collect();
+        let mut out = [f32::NAN; 3];
+        net.forward(&batch, 3, 8, &mut ResNetScratch::default(), &mut out);
+        for (got, want) in out.iter().zip([expected, 2.0 * expected, 0.0]) {
+            assert!((got - want).abs() < 1e-4, "{out:?}");
+        }
+        // The stem's im2col planes, 3 x 7 x 7 x (4 x 4), are the largest
+        // buffer of a crop.
+        assert_eq!(net.batch_limit(8), BATCH_FLOATS / (147 * 16));
+    }
+}

@@ -1,0 +1,112 @@
+//! The tracking results writer (KITTI tracking format with score).
+
+use super::*;
+
+/// One tracked object to write as a line of a KITTI tracking results file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrackResult {
+    pub frame: u32,
+    pub track_id: u64,
+    pub class: ObjectClass,
+    /// `[x1, y1, x2, y2]` in pixels.
+    pub bbox2d: [f64; 4],
+    pub box3d: Box3d,
+    pub score: f64,
+    /// Observation angle; `None` derives it from the box
+    /// (`rot_y - atan2(x, z)`, wrapped to (-pi, pi]).
+    pub alpha: Option<f64>,
+}
+
+/// Observation angle of a box: `rot_y - atan2(x, z)` wrapped to (-pi, pi].
+pub fn observation_angle(b: &Box3d) -> f64 {
+    let mut a = b.ry - b.x.atan2(b.z);
+    let two_pi = 2.0 * std::f64::consts::PI;
+    if a.is_finite() {
+        a -= two_pi * ((a + std::f64::consts::PI) / two_pi).floor();
+        if a <= -std::f64::consts::PI {
+            a += two_pi;
+        }
+    }
+    a
+}
+
+/// Formats one results line (no trailing newline):
+/// `frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z rot_y score`.
+/// Truncated and occluded are written as `-1 -1`, the devkit's "unset" values
+/// for results (`writeLabels.m`; results must leave every field the benchmark
+/// does not evaluate at its invalid default).
+pub fn format_result_line(r: &TrackResult) -> String {
+    let alpha = r.alpha.unwrap_or_else(|| observation_angle(&r.box3d));
+    let b = &r.box3d;
+    let mut s = String::with_capacity(160);
+    let _ = write!(
+        s,
+        "{} {} {} -1 -1 {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6}",
+        r.frame,
+        r.track_id,
+        r.class.kitti_name(),
+        alpha,
+        r.bbox2d[0],
+        r.bbox2d[1],
+        r.bbox2d[2],
+        r.bbox2d[3],
+        b.h,
+        b.w,
+        b.l,
+        b.x,
+        b.y,
+        b.z,
+        b.ry,
+        r.score
+    );
+    s
+}
+
+/// Writes one sequence's results to `dir/<sequence>.txt` (creating `dir`),
+/// one line a record in the given order. The file is written to a temporary
+/// name and renamed into place, so an interrupted run never leaves a
+/// half-written results file. Non-finite values are refused.
+pub fn write_results(
+    dir: &Path,
+    sequence: &str,
+    records: &[TrackResult],
+) -> Result<PathBuf, KittiError> {
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, "cannot create directory", e))?;
+    let path = dir.join(format!("{sequence}.txt"));
+    let mut text = String::with_capacity(records.len() * 160);
+    for (index, r) in records.iter().enumerate() {
+        let b = &r.box3d;
+        let all = [
+            r.bbox2d[0],
+            r.bbox2d[1],
+            r.bbox2d[2],
+            r.bbox2d[3],
+            b.h,
+            b.w,
+            b.l,
+            b.x,
+            b.y,
+            b.z,
+            b.ry,
+            r.score,
+        ];
+        if all.iter().any(|v| !v.is_finite()) || r.alpha.is_some_and(|a| !a.is_finite()) {
+            return Err(KittiError::InvalidRecord {
+                path,
+                index,
+                message: format!("non-finite value in frame {} track {}", r.frame, r.track_id),
+            });
+        }
+        text.push_str(&format_result_line(r));
+        text.push('\n');
+    }
+    let tmp = dir.join(format!(".{sequence}.txt.tmp"));
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, "cannot create", e))?;
+        f.write_all(text.as_bytes())
+            .map_err(|e| io_err(&tmp, "cannot write", e))?;
+        f.sync_all().map_err(|e| io_err(&tmp, "cannot sync", e))?;
+    }
+    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, "cannot rename into place", e))?;
+    Ok(path)
+}
