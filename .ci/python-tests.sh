@@ -18,7 +18,9 @@ fi
 
 # The CLI the tests compare against, built first: after the extension's
 # build (which shares target/) cargo would compile the engine's units again.
-cargo build --bin autoselect
+# --all-targets, as .ci/run built it (a no-op there): a bin-only build
+# unifies the dependencies' features differently and rebuilds them.
+cargo build --all-targets
 
 export PYO3_PYTHON="$PWD/$venv/bin/python" CARGO_TARGET_DIR="$PWD/target"
 cargo fmt --manifest-path python/Cargo.toml -- --check

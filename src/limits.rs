@@ -5,9 +5,8 @@
 //!
 //! Each value is generous for real use (the paper's sizes and the KITTI
 //! maxima with a wide margin) yet small enough that the largest allowed
-//! model and frame stay within about 100 MB of buffers per worker thread.
-//! The per-tracker buffers are not that small at every limit at once (the
-//! batched LSTMs keep M x H steps); `docs/limits.md` derives both bounds.
+//! model and frame stay within about 100 MB of buffers per worker thread
+//! and a few hundred MB per tracker; `docs/limits.md` derives both bounds.
 
 /// H, boxes kept per tracklet. Paper: 5; 64 frames are 6.4 s of KITTI.
 pub const MAX_HISTORY: usize = 64;

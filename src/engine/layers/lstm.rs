@@ -11,6 +11,11 @@ use crate::engine::weights::F32Tensor;
 use crate::error::{Error, Result};
 use crate::limits;
 
+/// Floats the buffers of one batch of sequences may hold (32 MB): every
+/// tracklet of a shipped model in one batch, about 20 sequences at the
+/// widest and longest limits.
+const BATCH_FLOATS: usize = 1 << 23;
+
 struct Layer {
     /// `weight_ih_l{k}`, `[4H, in]`.
     input_weight: F32Tensor,
@@ -105,18 +110,48 @@ impl Lstm {
         self.hidden
     }
 
-    /// Runs a batch of sequences packed-sequence style: `x` holds
-    /// `lengths.len()` sequences of `history` rows of `inputs` values
-    /// (row-major `[B, history, in]`; rows at or past a sequence's length
-    /// are never read), each length in `1..=history`. Writes each
-    /// sequence's top-layer final hidden state into its row of `out`
-    /// (`[B, H]`).
+    /// Runs sequences packed-sequence style: `x` holds `lengths.len()`
+    /// sequences of `history` rows of `inputs` values (row-major
+    /// `[B, history, in]`; rows at or past a sequence's length are never
+    /// read), each length in `1..=history`. Writes each sequence's
+    /// top-layer final hidden state into its row of `out` (`[B, H]`).
     ///
-    /// Sequences are sorted by decreasing length, so that at step `t` the
-    /// `B_t` still running are the first `B_t` rows: one product per step
-    /// and layer for the whole batch. Each sequence's arithmetic is the
-    /// same whatever the order, so its bits do not depend on the others'.
+    /// The sequences run in consecutive batches of [`Lstm::batch_limit`],
+    /// so the buffers, which keep every step of a batch, stay within 32 MB
+    /// however many tracklets there are. Within a batch they are sorted by
+    /// decreasing length, so that at step `t` the `B_t` still running are
+    /// the first `B_t` rows: one product per step and layer for the whole
+    /// batch. Each sequence's arithmetic is the same whatever the order
+    /// and the batch, so its bits do not depend on the others'.
     pub fn forward(
+        &self,
+        x: &[f32],
+        lengths: &[usize],
+        history: usize,
+        scratch: &mut LstmScratch,
+        out: &mut [f32],
+    ) {
+        let batch = self.batch_limit(history);
+        let (inputs, h) = (self.layers[0].inputs, self.hidden);
+        for ((lengths, x), out) in lengths
+            .chunks(batch)
+            .zip(x.chunks(batch * history * inputs))
+            .zip(out.chunks_mut(batch * h))
+        {
+            self.forward_batch(x, lengths, history, scratch, out);
+        }
+    }
+
+    /// Sequences per batch: as many as keep the batch's buffers (the
+    /// packed inputs, the gates and two layers' hidden states of every
+    /// step) within 32 MB, at least one. It depends on the shapes only, so
+    /// which sequences share a batch never depends on the thread count.
+    pub fn batch_limit(&self, history: usize) -> usize {
+        let per_step = self.layers[0].inputs + 6 * self.hidden;
+        (BATCH_FLOATS / (history * per_step + self.hidden).max(1)).max(1)
+    }
+
+    fn forward_batch(
         &self,
         x: &[f32],
         lengths: &[usize],
@@ -290,10 +325,12 @@ mod tests {
         assert!((out[0] as f64 - expected).abs() < 1e-6);
     }
 
-    /// The LSTM equations in f64, one sequence at a time: `weights` holds
-    /// per layer `(w_ih [4H, in], w_hh [4H, H], b_ih + b_hh)`.
+    /// Per layer `(w_ih [4H, in], w_hh [4H, H], b_ih + b_hh)`.
+    type LayerWeights = (Vec<f32>, Vec<f32>, Vec<f32>);
+
+    /// The LSTM equations in f64, one sequence at a time.
     fn reference(
-        weights: &[(Vec<f32>, Vec<f32>, Vec<f32>)],
+        weights: &[LayerWeights],
         hidden: usize,
         x: &[f32],
         inputs: usize,
@@ -330,29 +367,32 @@ mod tests {
         sequence.pop().unwrap()
     }
 
-    /// A batch of sequences of mixed lengths (unsorted, with ties) gives
-    /// every sequence its own final state, as if it ran alone.
-    #[test]
-    fn batch_of_mixed_lengths_matches_each_sequence_alone() {
-        let (inputs, hidden, history) = (3, 5, 4);
-        // Values in [-1, 1) from a 64-bit linear congruential generator.
-        let mut state = 7u64;
-        let mut uniform = |len: usize| -> Vec<f32> {
-            (0..len)
-                .map(|_| {
-                    state = state
-                        .wrapping_mul(6_364_136_223_846_793_005)
-                        .wrapping_add(1_442_695_040_888_963_407);
-                    ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-                })
-                .collect()
-        };
+    /// Values in [-1, 1) from a 64-bit linear congruential generator.
+    fn uniform(state: &mut u64, len: usize) -> Vec<f32> {
+        (0..len)
+            .map(|_| {
+                *state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((*state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// A two-layer LSTM of random weights and those weights in the form
+    /// [`reference`] takes.
+    fn random_lstm(
+        state: &mut u64,
+        inputs: usize,
+        hidden: usize,
+    ) -> (Lstm, Vec<LayerWeights>) {
         let mut tensors = Vec::new();
         let mut weights = Vec::new();
         for k in 0..2 {
             let width = if k == 0 { inputs } else { hidden };
-            let (w_ih, w_hh) = (uniform(4 * hidden * width), uniform(4 * hidden * hidden));
-            let (b_ih, b_hh) = (uniform(4 * hidden), uniform(4 * hidden));
+            let w_ih = uniform(state, 4 * hidden * width);
+            let w_hh = uniform(state, 4 * hidden * hidden);
+            let (b_ih, b_hh) = (uniform(state, 4 * hidden), uniform(state, 4 * hidden));
             let bias = b_ih.iter().zip(&b_hh).map(|(a, b)| a + b).collect();
             weights.push((w_ih.clone(), w_hh.clone(), bias));
             tensors.push((format!("l.weight_ih_l{k}"), vec![4 * hidden, width], w_ih));
@@ -364,8 +404,18 @@ mod tests {
             .iter()
             .map(|(n, s, v)| (n.as_str(), s.clone(), v.clone()))
             .collect();
-        let f = file(&refs);
-        let lstm = Lstm::load(&mut Params::new(&f), "l", inputs).unwrap();
+        let lstm = Lstm::load(&mut Params::new(&file(&refs)), "l", inputs).unwrap();
+        (lstm, weights)
+    }
+
+    /// A batch of sequences of mixed lengths (unsorted, with ties) gives
+    /// every sequence its own final state, as if it ran alone.
+    #[test]
+    fn batch_of_mixed_lengths_matches_each_sequence_alone() {
+        let (inputs, hidden, history) = (3, 5, 4);
+        let mut state = 7u64;
+        let (lstm, weights) = random_lstm(&mut state, inputs, hidden);
+        let mut uniform = |len: usize| uniform(&mut state, len);
 
         let lengths = [2, 4, 1, 4, 3, 1];
         let x = uniform(lengths.len() * history * inputs);
@@ -391,5 +441,42 @@ mod tests {
         for (u, &e) in expected.iter().enumerate() {
             assert!((f64::from(single[u]) - e).abs() < 1e-5);
         }
+    }
+
+    /// More sequences than one batch holds run in several batches, each
+    /// sequence still ending in its own row of the output, and the
+    /// buffers stay within one batch's size.
+    #[test]
+    fn sequences_past_one_batch_run_in_bounded_batches() {
+        let (inputs, hidden, history) = (3, 16, 64);
+        let mut state = 11u64;
+        let (lstm, weights) = random_lstm(&mut state, inputs, hidden);
+        let limit = lstm.batch_limit(history);
+        let count = limit + 3;
+        // Lengths cycle through 1..=history, so both batches mix lengths.
+        let lengths: Vec<usize> = (0..count).map(|i| 1 + (i * 7) % history).collect();
+        let x = uniform(&mut state, count * history * inputs);
+        let mut out = vec![f32::NAN; count * hidden];
+        let mut scratch = LstmScratch::default();
+        lstm.forward(&x, &lengths, history, &mut scratch, &mut out);
+        assert!(out.iter().all(|v| v.is_finite()));
+        // Both sides of the batch boundary and the last sequence.
+        for i in (limit - 2..count).chain([0]) {
+            let rows = &x[i * history * inputs..(i * history + lengths[i]) * inputs];
+            let expected = reference(&weights, hidden, rows, inputs);
+            for (u, &e) in expected.iter().enumerate() {
+                let got = f64::from(out[i * hidden + u]);
+                assert!(
+                    (got - e).abs() < 1e-5,
+                    "sequence {i} unit {u}: {got} vs {e}"
+                );
+            }
+        }
+        let held = scratch.packed.len()
+            + scratch.gates.len()
+            + scratch.below.len()
+            + scratch.above.len()
+            + scratch.cell.len();
+        assert!(held <= BATCH_FLOATS, "{held} floats held");
     }
 }
