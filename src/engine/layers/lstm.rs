@@ -329,12 +329,7 @@ mod tests {
     type LayerWeights = (Vec<f32>, Vec<f32>, Vec<f32>);
 
     /// The LSTM equations in f64, one sequence at a time.
-    fn reference(
-        weights: &[LayerWeights],
-        hidden: usize,
-        x: &[f32],
-        inputs: usize,
-    ) -> Vec<f64> {
+    fn reference(weights: &[LayerWeights], hidden: usize, x: &[f32], inputs: usize) -> Vec<f64> {
         let s = |v: f64| 1.0 / (1.0 + (-v).exp());
         let mut sequence: Vec<Vec<f64>> = x
             .chunks(inputs)
@@ -381,11 +376,7 @@ mod tests {
 
     /// A two-layer LSTM of random weights and those weights in the form
     /// [`reference`] takes.
-    fn random_lstm(
-        state: &mut u64,
-        inputs: usize,
-        hidden: usize,
-    ) -> (Lstm, Vec<LayerWeights>) {
+    fn random_lstm(state: &mut u64, inputs: usize, hidden: usize) -> (Lstm, Vec<LayerWeights>) {
         let mut tensors = Vec::new();
         let mut weights = Vec::new();
         for k in 0..2 {

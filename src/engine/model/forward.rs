@@ -275,17 +275,26 @@ impl Model {
             if count == 0 {
                 continue;
             }
-            let normalized = grow(&mut s.normalized, count * stride);
-            for (raw, out) in crops[..count * stride]
-                .chunks_exact(stride)
-                .zip(normalized.chunks_exact_mut(stride))
+            // Normalised one batch at a time (the batches the backbone
+            // runs anyway), so the copy never holds more than a batch.
+            let (batch, outputs) = (branch.backbone.batch_limit(size), branch.backbone.outputs());
+            let pooled = grow(&mut s.pooled, count * outputs);
+            for (raw, pooled) in crops[..count * stride]
+                .chunks(batch * stride)
+                .zip(pooled.chunks_mut(batch * outputs))
             {
-                branch.norm.apply_planes(raw, out);
+                let crops_in_batch = raw.len() / stride;
+                let normalized = grow(&mut s.normalized, raw.len());
+                for (raw, out) in raw
+                    .chunks_exact(stride)
+                    .zip(normalized.chunks_exact_mut(stride))
+                {
+                    branch.norm.apply_planes(raw, out);
+                }
+                branch
+                    .backbone
+                    .forward(normalized, crops_in_batch, size, &mut s.resnet, pooled);
             }
-            let pooled = grow(&mut s.pooled, count * branch.backbone.outputs());
-            branch
-                .backbone
-                .forward(normalized, count, size, &mut s.resnet, pooled);
             let head = grow(&mut s.features, count * width);
             branch.fc.forward(pooled, count, head);
             scatter_columns(head, width, features, start);
