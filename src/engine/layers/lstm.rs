@@ -32,6 +32,14 @@ pub struct Lstm {
     hidden: usize,
 }
 
+/// One batch of [`Lstm::forward`]'s sequences: `[B, history, in]` rows
+/// and each sequence's length.
+struct Sequences<'a> {
+    x: &'a [f32],
+    lengths: &'a [usize],
+    history: usize,
+}
+
 /// Buffers for one batch of sequences, sized by the largest batch seen.
 #[derive(Default)]
 pub struct LstmScratch {
@@ -138,7 +146,12 @@ impl Lstm {
             .zip(x.chunks(batch * history * inputs))
             .zip(out.chunks_mut(batch * h))
         {
-            self.forward_batch(x, lengths, history, scratch, out);
+            let sequences = Sequences {
+                x,
+                lengths,
+                history,
+            };
+            self.forward_batch(sequences, scratch, out);
         }
     }
 
@@ -151,14 +164,12 @@ impl Lstm {
         (BATCH_FLOATS / (history * per_step + self.hidden).max(1)).max(1)
     }
 
-    fn forward_batch(
-        &self,
-        x: &[f32],
-        lengths: &[usize],
-        history: usize,
-        scratch: &mut LstmScratch,
-        out: &mut [f32],
-    ) {
+    fn forward_batch(&self, sequences: Sequences<'_>, scratch: &mut LstmScratch, out: &mut [f32]) {
+        let Sequences {
+            x,
+            lengths,
+            history,
+        } = sequences;
         let (h, batch) = (self.hidden, lengths.len());
         if batch == 0 {
             return;
@@ -415,22 +426,28 @@ mod tests {
         lstm.forward(&x, &lengths, history, &mut scratch, &mut out);
         for (i, &len) in lengths.iter().enumerate() {
             let rows = &x[i * history * inputs..(i * history + len) * inputs];
-            let expected = reference(&weights, hidden, rows, inputs);
-            for (u, &e) in expected.iter().enumerate() {
-                let got = f64::from(out[i * hidden + u]);
-                assert!(
-                    (got - e).abs() < 1e-5,
-                    "sequence {i} unit {u}: {got} vs {e}"
-                );
-            }
+            assert_matches_reference(&weights, inputs, rows, &out[i * hidden..][..hidden], i);
         }
         // A smaller batch after a larger one reuses the buffers: the second
         // row of sequence 0 as a sequence of its own.
         let mut single = vec![0.0; hidden];
         lstm.forward(&x[inputs..], &[1], history, &mut scratch, &mut single);
-        let expected = reference(&weights, hidden, &x[inputs..2 * inputs], inputs);
-        for (u, &e) in expected.iter().enumerate() {
-            assert!((f64::from(single[u]) - e).abs() < 1e-5);
+        assert_matches_reference(&weights, inputs, &x[inputs..2 * inputs], &single, 0);
+    }
+
+    /// Sequence `i`'s final hidden state `got` (`[H]`) against the f64
+    /// reference run of its `rows`.
+    fn assert_matches_reference(
+        weights: &[LayerWeights],
+        inputs: usize,
+        rows: &[f32],
+        got: &[f32],
+        i: usize,
+    ) {
+        let expected = reference(weights, got.len(), rows, inputs);
+        for (u, (&e, &g)) in expected.iter().zip(got).enumerate() {
+            let g = f64::from(g);
+            assert!((g - e).abs() < 1e-5, "sequence {i} unit {u}: {g} vs {e}");
         }
     }
 
@@ -454,14 +471,7 @@ mod tests {
         // Both sides of the batch boundary and the last sequence.
         for i in (limit - 2..count).chain([0]) {
             let rows = &x[i * history * inputs..(i * history + lengths[i]) * inputs];
-            let expected = reference(&weights, hidden, rows, inputs);
-            for (u, &e) in expected.iter().enumerate() {
-                let got = f64::from(out[i * hidden + u]);
-                assert!(
-                    (got - e).abs() < 1e-5,
-                    "sequence {i} unit {u}: {got} vs {e}"
-                );
-            }
+            assert_matches_reference(&weights, inputs, rows, &out[i * hidden..][..hidden], i);
         }
         let held = scratch.packed.len()
             + scratch.gates.len()
