@@ -98,7 +98,10 @@ fn stages(c: &mut Criterion) {
     let mut affinity = vec![0.0; 400];
     let mut scratch = GnnScratch::default();
     c.bench_function("gnn_m20_n20_d128_l4", |b| {
-        b.iter(|| gnn.forward(&trk, &det, &edges, &[], &mut scratch, &mut affinity))
+        b.iter(|| {
+            gnn.forward(&trk, &det, &edges, &[], &mut scratch, &mut affinity)
+                .unwrap()
+        })
     });
 
     bench_branch(

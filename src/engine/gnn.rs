@@ -156,7 +156,8 @@ impl Gnn {
     /// features of width `inputs`). `edges` (`[m, n]`) says which pairs are
     /// joined; `geometry` (`[m, n, 10]`) holds `g_ij` when a layer uses it
     /// (may be empty otherwise); `affinity` (`[m, n]`) receives `A^L`, zero
-    /// off the edges.
+    /// off the edges. Slices of other lengths are an error naming the
+    /// argument.
     pub fn forward(
         &self,
         tracklets: &[f32],
@@ -165,14 +166,36 @@ impl Gnn {
         geometry: &[f32],
         scratch: &mut GnnScratch,
         affinity: &mut [f32],
-    ) {
+    ) -> Result<()> {
         let inputs = self.layers[0].own.inputs();
         let (m, n) = (tracklets.len() / inputs, detections.len() / inputs);
+        let geometry_len = if self.uses_geometry() {
+            m * n * GEOMETRY_WIDTH
+        } else {
+            geometry.len()
+        };
+        for (field, len, expected) in [
+            ("tracklets", tracklets.len(), m * inputs),
+            ("detections", detections.len(), n * inputs),
+            ("edges", edges.len(), m * n),
+            ("geometry", geometry.len(), geometry_len),
+            ("affinity", affinity.len(), m * n),
+        ] {
+            if len != expected {
+                return Err(Error::input(
+                    format!("gnn.{field}"),
+                    format!(
+                        "{len} values, expected {expected} for {m} tracklets and {n} \
+                         detections of width {inputs}"
+                    ),
+                ));
+            }
+        }
         for (a, &e) in affinity.iter_mut().zip(edges) {
             *a = if e { 1.0 } else { 0.0 };
         }
         if m == 0 && n == 0 {
-            return;
+            return Ok(());
         }
         let GnnScratch {
             trk,
@@ -243,6 +266,7 @@ impl Gnn {
                 });
             }
         }
+        Ok(())
     }
 }
 

@@ -379,3 +379,26 @@ fn bench_json_names_every_stage_with_its_statistics() {
         assert!(stdout(&out).contains(stage), "{}", stdout(&out));
     }
 }
+
+/// Without `--paper-size` the network stages run the given weights' own
+/// layers; the shipped models are version 2, whose GNN also reads the
+/// pairs' geometric features.
+#[test]
+fn bench_runs_the_stages_of_the_shipped_version_2_weights() {
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/car_frame.safetensors");
+    let out = run(&[
+        "bench",
+        "--weights",
+        s(&weights),
+        "--threads",
+        "1",
+        "--runs",
+        "1",
+        "--warmup",
+        "0",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for stage in ["lstm", "gnn", "frame_motion"] {
+        assert!(stdout(&out).contains(stage), "{}", stdout(&out));
+    }
+}

@@ -705,3 +705,32 @@ fn oversized_scans_and_images_are_refused() {
         &["wide.png", "image exceeds the limit", "10000 x 1"],
     );
 }
+
+/// The GNN is public API: slices that do not fit its widths, or a version-2
+/// GNN called without the pairs' geometric features, are errors naming the
+/// argument, not an out-of-bounds panic.
+#[test]
+fn gnn_forward_with_mismatched_inputs_is_an_error_naming_the_argument() {
+    use autoselect::engine::gnn::{Gnn, GnnScratch, GEOMETRY_WIDTH};
+    use autoselect::engine::layers::Params;
+    let file = TensorFile::open(&shipped_weights()).unwrap();
+    let model = Model::load(shipped_weights()).unwrap();
+    let width = model.feature_width();
+    let gnn = Gnn::load(&mut Params::new(&file), width, model.version()).unwrap();
+    assert!(gnn.uses_geometry(), "the shipped model is version 2");
+    let (m, n) = (3, 2);
+    let (trk, det) = (vec![0.5; m * width], vec![0.25; n * width]);
+    let (edges, mut affinity) = (vec![true; m * n], vec![0.0; m * n]);
+    let geometry = vec![0.0; m * n * GEOMETRY_WIDTH];
+    let mut scratch = GnnScratch::default();
+    let mut run = |trk: &[f32], edges: &[bool], geometry: &[f32]| {
+        gnn.forward(trk, &det, edges, geometry, &mut scratch, &mut affinity)
+    };
+    run(&trk, &edges, &geometry).unwrap();
+    let error = run(&trk, &edges, &[]).unwrap_err().to_string();
+    assert_mentions(&error, &["gnn.geometry", "0 values", "expected 60"]);
+    let error = run(&trk[1..], &edges, &geometry).unwrap_err().to_string();
+    assert_mentions(&error, &["gnn.tracklets"]);
+    let error = run(&trk, &edges[1..], &geometry).unwrap_err().to_string();
+    assert_mentions(&error, &["gnn.edges"]);
+}

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use autoselect::engine::gnn::{Gnn, GnnScratch};
+use autoselect::engine::gnn::{Gnn, GnnScratch, GEOMETRY_WIDTH};
 use autoselect::engine::layers::lstm::{Lstm, LstmScratch};
 use autoselect::engine::layers::pointnet::{PointNet, PointNetScratch, POINT_WIDTH};
 use autoselect::engine::layers::resnet::{ResNet, ResNetScratch, IMAGE_CHANNELS};
@@ -176,17 +176,32 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
     let tracklets = rng.vec_f32(GNN_NODES * width, -1.0, 1.0);
     let detections = rng.vec_f32(GNN_NODES * width, -1.0, 1.0);
     let edges = vec![true; GNN_NODES * GNN_NODES];
+    // A version-2 GNN also reads the pairs' geometric features.
+    let geometry = if gnn.uses_geometry() {
+        rng.vec_f32(GNN_NODES * GNN_NODES * GEOMETRY_WIDTH, -1.0, 1.0)
+    } else {
+        Vec::new()
+    };
     let mut affinity = vec![0.0; GNN_NODES * GNN_NODES];
     let mut scratch = GnnScratch::default();
+    gnn.forward(
+        &tracklets,
+        &detections,
+        &edges,
+        &geometry,
+        &mut scratch,
+        &mut affinity,
+    )?;
     timings.push(time("gnn", warmup, runs, || {
-        gnn.forward(
+        // Checked once above; the same arguments cannot fail here.
+        let _ = gnn.forward(
             &tracklets,
             &detections,
             &edges,
-            &[],
+            &geometry,
             &mut scratch,
             &mut affinity,
-        )
+        );
     }));
     Ok(timings)
 }

@@ -171,7 +171,7 @@ impl Model {
             graph_geometry,
             &mut ws.gnn,
             graph_affinity,
-        );
+        )?;
         ws.affinity.clear();
         ws.affinity.resize(m * n, 0.0);
         for i in 0..m {
