@@ -215,6 +215,28 @@ impl Session {
         Ok(Some(digest))
     }
 
+    /// Runs `work` with this session on a worker of its pool (or of
+    /// rayon's global pool): the steps `work` makes then run where they are,
+    /// without handing each frame to the pool and parking the caller.
+    pub fn in_pool<R: Send>(&mut self, work: impl FnOnce(&mut Session) -> R + Send) -> R {
+        Session::in_pool_of(self, |session| session, work)
+    }
+
+    /// [`Session::in_pool`] for a `holder` of a session (`session_of`
+    /// finds it), which `work` receives whole.
+    pub fn in_pool_of<T: Send + ?Sized, R: Send>(
+        holder: &mut T,
+        session_of: impl Fn(&mut T) -> &mut Session,
+        work: impl FnOnce(&mut T) -> R + Send,
+    ) -> R {
+        // Taken out while `work` runs on it: the steps inside then find no
+        // pool of their own to enter and run on the current worker.
+        let pool = session_of(holder).pool.take();
+        let result = run_inside(pool.as_ref(), || work(&mut *holder));
+        session_of(holder).pool = pool;
+        result
+    }
+
     /// Runs one frame given as the tracker's own borrowed input, inside the
     /// session's pool. A rejected frame leaves the tracker untouched.
     pub fn step(&mut self, frame: &Frame) -> Result<&FrameOutput> {

@@ -129,10 +129,20 @@ pub fn tanh(x: f32) -> f32 {
     t.copysign(x)
 }
 
+/// Runs `work` compiled for the widest instruction set the CPU has, so
+/// that the scalar functions above, inlined into its loops, vectorise.
+/// One call covers a whole batch of work: the dispatch costs about as
+/// much as a few dozen activations. `work` should be an
+/// `#[inline(always)]` closure.
+#[inline(always)]
+pub fn vectorized<R>(work: impl FnOnce() -> R) -> R {
+    Arch::new().dispatch(work)
+}
+
 /// Applies `f` to every value of `x` in place, vectorised.
 #[inline(always)]
 fn map_in_place(x: &mut [f32], f: impl Fn(f32) -> f32) {
-    Arch::new().dispatch(
+    vectorized(
         #[inline(always)]
         || {
             for v in x.iter_mut() {

@@ -366,3 +366,56 @@ fn multi_class_tracker_routes_detections_by_class() {
     assert_eq!(loaded.classes().collect::<Vec<_>>(), [ObjectClass::Car]);
     assert!(MultiClassTracker::load([&file, &file]).is_err());
 }
+
+/// A session's steps made from inside `Session::in_pool` (how the KITTI
+/// runner drives a sequence: one entry into the pool, no handoff a frame)
+/// run on a worker of the session's own pool and report exactly what the
+/// same frames stepped one by one from outside report.
+#[test]
+fn steps_inside_the_pool_match_steps_from_outside() {
+    use autoselect::session::{Session, Weights};
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/car_frame.safetensors");
+    let calib = calibration();
+    let mut rng = Rng::new(21);
+    // Detections that persist (small jitter) so tracks form and match.
+    let base = random_detections(&mut rng, 6, ObjectClass::Car);
+    let frames: Vec<Vec<Detection>> = (0..12)
+        .map(|t| {
+            base.iter()
+                .map(|d| {
+                    let mut d = *d;
+                    d.box3d.z += 0.3 * t as f64;
+                    d
+                })
+                .collect()
+        })
+        .collect();
+    let session = || {
+        let weights = Weights::read(&path).unwrap();
+        let config = weights.model.config().clone();
+        Session::new(weights, config, 2).unwrap()
+    };
+    let run = |session: &mut Session| -> Vec<Vec<autoselect::Track>> {
+        frames
+            .iter()
+            .map(|dets| {
+                let frame = Frame {
+                    detections: dets,
+                    calibration: Some(&calib),
+                    image: None,
+                    scan: None,
+                };
+                session.step(&frame).unwrap().tracks().to_vec()
+            })
+            .collect()
+    };
+    let outside = run(&mut session());
+    let inside = session().in_pool(|session| {
+        assert_eq!(rayon::current_num_threads(), 2, "the session's pool");
+        assert!(rayon::current_thread_index().is_some(), "on a worker");
+        run(session)
+    });
+    assert!(outside.iter().any(|tracks| !tracks.is_empty()));
+    assert_eq!(inside, outside);
+}

@@ -5,7 +5,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use super::{grow, Params};
-use crate::engine::activation::{sigmoid_in_place, tanh_in_place};
+use crate::engine::activation;
 use crate::engine::kernels;
 use crate::engine::weights::F32Tensor;
 use crate::error::{Error, Result};
@@ -19,8 +19,10 @@ const BATCH_FLOATS: usize = 1 << 23;
 struct Layer {
     /// `weight_ih_l{k}`, `[4H, in]`.
     input_weight: F32Tensor,
-    /// `weight_hh_l{k}`, `[4H, H]`.
-    hidden_weight: F32Tensor,
+    /// `weight_hh_l{k}` transposed at load time, `[H, 4H]` row-major: the
+    /// recurrent product then reads it in the layout faer's kernels take
+    /// without repacking it at every step.
+    hidden_weight: Vec<f32>,
     /// `bias_ih_l{k} + bias_hh_l{k}`, summed once at load time.
     bias: Vec<f32>,
     inputs: usize,
@@ -89,8 +91,11 @@ impl Lstm {
             let width = if k == 0 { inputs } else { hidden };
             let input_weight =
                 params.tensor(&format!("{prefix}.weight_ih_l{k}"), &[gates, Some(width)])?;
-            let hidden_weight =
-                params.tensor(&format!("{prefix}.weight_hh_l{k}"), &[gates, Some(hidden)])?;
+            let hidden_weight = transpose(
+                &params.tensor(&format!("{prefix}.weight_hh_l{k}"), &[gates, Some(hidden)])?,
+                4 * hidden,
+                hidden,
+            );
             let bias_ih = params.tensor(&format!("{prefix}.bias_ih_l{k}"), &[gates])?;
             let bias_hh = params.tensor(&format!("{prefix}.bias_hh_l{k}"), &[gates])?;
             let bias = bias_ih
@@ -228,18 +233,17 @@ impl Lstm {
                         MatMut::from_row_major_slice_mut(step_gates, running, 4 * h),
                         Accum::Add,
                         MatRef::from_row_major_slice(previous, running, h),
-                        MatRef::from_column_major_slice(&layer.hidden_weight, h, 4 * h),
+                        MatRef::from_row_major_slice(&layer.hidden_weight, h, 4 * h),
                         1.0f32,
                         Par::Seq,
                     );
                 }
-                for ((row_gates, row_cell), row_out) in step_gates
-                    .chunks_exact_mut(4 * h)
-                    .zip(cell.chunks_exact_mut(h))
-                    .zip(rest[..running * h].chunks_exact_mut(h))
-                {
-                    cell_step(row_gates, row_cell, row_out);
-                }
+                cell_steps(
+                    step_gates,
+                    &mut cell[..running * h],
+                    &mut rest[..running * h],
+                    h,
+                );
                 first += running;
             }
             std::mem::swap(below, above);
@@ -253,24 +257,60 @@ impl Lstm {
     }
 }
 
+/// `[rows, cols]` row-major as `[cols, rows]` row-major.
+fn transpose(matrix: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0; rows * cols];
+    for (r, row) in matrix.chunks_exact(cols).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            out[c * rows + r] = v;
+        }
+    }
+    out
+}
+
+/// One step of every running sequence (`gates` `[B_t, 4H]`, `cell` and
+/// `hidden_out` `[B_t, H]`), all in one vectorised region: dispatching the
+/// activations per row and gate cost more than computing them at the
+/// shipped width (H = 32). Each value goes through the same scalar
+/// operations as before, so the bits do not change.
+fn cell_steps(gates: &mut [f32], cell: &mut [f32], hidden_out: &mut [f32], h: usize) {
+    activation::vectorized(
+        #[inline(always)]
+        || {
+            for ((row_gates, row_cell), row_out) in gates
+                .chunks_exact_mut(4 * h)
+                .zip(cell.chunks_exact_mut(h))
+                .zip(hidden_out.chunks_exact_mut(h))
+            {
+                cell_step(row_gates, row_cell, row_out);
+            }
+        },
+    );
+}
+
 /// One step of one sequence from its gate pre-activations `[i, f, g, o]`
 /// (`[4H]`, overwritten by the activations): updates the cell state and
 /// writes the hidden state.
+#[inline(always)]
 fn cell_step(gates: &mut [f32], cell: &mut [f32], hidden_out: &mut [f32]) {
     let h = cell.len();
     let (sigmoid_gates, rest) = gates.split_at_mut(2 * h);
     let (g, o) = rest.split_at_mut(h);
-    sigmoid_in_place(sigmoid_gates);
-    tanh_in_place(g);
-    sigmoid_in_place(o);
+    for v in sigmoid_gates.iter_mut() {
+        *v = activation::sigmoid(*v);
+    }
+    for v in g.iter_mut() {
+        *v = activation::tanh(*v);
+    }
+    for v in o.iter_mut() {
+        *v = activation::sigmoid(*v);
+    }
     let (i, f) = sigmoid_gates.split_at(h);
     for u in 0..h {
         cell[u] = f[u] * cell[u] + i[u] * g[u];
     }
-    hidden_out.copy_from_slice(cell);
-    tanh_in_place(hidden_out);
-    for (v, &o) in hidden_out.iter_mut().zip(o.iter()) {
-        *v *= o;
+    for ((v, &c), &o) in hidden_out.iter_mut().zip(cell.iter()).zip(o.iter()) {
+        *v = activation::tanh(c) * o;
     }
 }
 

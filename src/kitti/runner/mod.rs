@@ -146,54 +146,57 @@ pub fn track_sequence(
     options: &TrackerOptions,
     data: &DataLayout,
     input: &SequenceInput,
-    mut dump: Option<&mut dyn Write>,
+    mut dump: Option<&mut (dyn Write + Send)>,
     record: Option<&Path>,
-    mut tick: impl FnMut(),
+    mut tick: impl FnMut() + Send,
 ) -> Result<Vec<TrackResult>, RunError> {
     let mut tracker = kind.build(class, options)?;
     if let Some(path) = record {
         tracker.record_to(path)?;
     }
     let mut out = Vec::new();
-    for (f, dets) in input.frames.iter().enumerate() {
-        let frame = f as u32;
-        let fi = SequenceFrame {
-            sequence: &input.name,
-            frame,
-            detections: dets,
-            calib: &input.calib,
-            data,
-        };
-        let reports = tracker.step(&fi).map_err(|source| RunError::Tracker {
-            sequence: input.name.clone(),
-            frame,
-            source: Box::new(source),
-        })?;
-        out.extend(reports);
-        if let Some(w) = dump.as_mut() {
-            let rows = tracker.selection().ok_or_else(|| {
-                RunError::Usage(format!(
-                    "--dump-selection: the {} tracker has no detection selection",
-                    kind.name()
-                ))
+    tracker.run_sequence(&mut |tracker| {
+        for (f, dets) in input.frames.iter().enumerate() {
+            let frame = f as u32;
+            let fi = SequenceFrame {
+                sequence: &input.name,
+                frame,
+                detections: dets,
+                calib: &input.calib,
+                data,
+            };
+            let reports = tracker.step(&fi).map_err(|source| RunError::Tracker {
+                sequence: input.name.clone(),
+                frame,
+                source: Box::new(source),
             })?;
-            for (j, (score, kept, value)) in rows.into_iter().enumerate() {
-                let value = value.map(|v| v.to_string()).unwrap_or_default();
-                writeln!(
-                    w,
-                    "{},{frame},{j},{score},{},{value}",
-                    input.name,
-                    u8::from(kept)
-                )
-                .map_err(|e| RunError::Io {
-                    path: PathBuf::from("--dump-selection"),
-                    action: "cannot write",
-                    source: e,
+            out.extend(reports);
+            if let Some(w) = dump.as_mut() {
+                let rows = tracker.selection().ok_or_else(|| {
+                    RunError::Usage(format!(
+                        "--dump-selection: the {} tracker has no detection selection",
+                        kind.name()
+                    ))
                 })?;
+                for (j, (score, kept, value)) in rows.into_iter().enumerate() {
+                    let value = value.map(|v| v.to_string()).unwrap_or_default();
+                    writeln!(
+                        w,
+                        "{},{frame},{j},{score},{},{value}",
+                        input.name,
+                        u8::from(kept)
+                    )
+                    .map_err(|e| RunError::Io {
+                        path: PathBuf::from("--dump-selection"),
+                        action: "cannot write",
+                        source: e,
+                    })?;
+                }
             }
+            tick();
         }
-        tick();
-    }
+        Ok(())
+    })?;
     tracker.finish_recording()?;
     Ok(out)
 }
@@ -247,7 +250,7 @@ pub fn record_path(base: &Path, sequence: &str, several: bool) -> PathBuf {
 /// succeeded: a failed run leaves none.
 pub fn track_split(
     job: &TrackJob,
-    mut tick: impl FnMut(&SeqmapEntry),
+    mut tick: impl FnMut(&SeqmapEntry) + Send,
 ) -> Result<TrackSummary, RunError> {
     let mut dump = match &job.dump_selection {
         Some(path) => {
@@ -265,7 +268,9 @@ pub fn track_split(
     for entry in &job.sequences {
         let input = load_sequence_input(&job.data, job.class, entry)?;
         let t0 = Instant::now();
-        let sink = dump.as_mut().map(|f| &mut f.writer as &mut dyn Write);
+        let sink = dump
+            .as_mut()
+            .map(|f| &mut f.writer as &mut (dyn Write + Send));
         let record = job
             .record
             .as_ref()

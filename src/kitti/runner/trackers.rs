@@ -39,10 +39,18 @@ pub enum StepError {
     Kalman(#[from] KalmanError),
 }
 
+/// A sequence's frame loop, run by [`FrameTracker::run_sequence`].
+pub type SequenceWork<'a> = dyn FnMut(&mut dyn FrameTracker) -> Result<(), RunError> + Send + 'a;
+
 /// A tracker of one class in one sequence.
-pub trait FrameTracker {
+pub trait FrameTracker: Send {
     /// Advances one frame; returns the objects reported in it.
     fn step(&mut self, input: &SequenceFrame<'_>) -> Result<Vec<TrackResult>, StepError>;
+
+    /// Runs `work`, the loop over a whole sequence's frames, where this
+    /// tracker's steps are cheapest: the learned tracker enters its thread
+    /// pool once for the sequence instead of handing every frame to it.
+    fn run_sequence(&mut self, work: &mut SequenceWork<'_>) -> Result<(), RunError>;
 
     /// The latest frame's detection selection, one row a detection in file
     /// order: `(score, kept, tau or lambda)`; `None` for trackers without
@@ -307,6 +315,10 @@ impl AutoselectFrameTracker {
 }
 
 impl FrameTracker for AutoselectFrameTracker {
+    fn run_sequence(&mut self, work: &mut SequenceWork<'_>) -> Result<(), RunError> {
+        Session::in_pool_of(self, |t| &mut t.session, |t| work(t))
+    }
+
     fn step(&mut self, input: &SequenceFrame<'_>) -> Result<Vec<TrackResult>, StepError> {
         self.detections.clear();
         self.detections
@@ -378,6 +390,10 @@ struct KalmanFrameTracker {
 }
 
 impl FrameTracker for KalmanFrameTracker {
+    fn run_sequence(&mut self, work: &mut SequenceWork<'_>) -> Result<(), RunError> {
+        work(self)
+    }
+
     fn step(&mut self, input: &SequenceFrame<'_>) -> Result<Vec<TrackResult>, StepError> {
         let dets: Vec<crate::Detection> = input
             .detections
