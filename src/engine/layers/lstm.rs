@@ -19,10 +19,8 @@ const BATCH_FLOATS: usize = 1 << 23;
 struct Layer {
     /// `weight_ih_l{k}`, `[4H, in]`.
     input_weight: F32Tensor,
-    /// `weight_hh_l{k}` transposed at load time, `[H, 4H]` row-major: the
-    /// recurrent product then reads it in the layout faer's kernels take
-    /// without repacking it at every step.
-    hidden_weight: Vec<f32>,
+    /// `weight_hh_l{k}`, `[4H, H]`.
+    hidden_weight: F32Tensor,
     /// `bias_ih_l{k} + bias_hh_l{k}`, summed once at load time.
     bias: Vec<f32>,
     inputs: usize,
@@ -91,11 +89,8 @@ impl Lstm {
             let width = if k == 0 { inputs } else { hidden };
             let input_weight =
                 params.tensor(&format!("{prefix}.weight_ih_l{k}"), &[gates, Some(width)])?;
-            let hidden_weight = transpose(
-                &params.tensor(&format!("{prefix}.weight_hh_l{k}"), &[gates, Some(hidden)])?,
-                4 * hidden,
-                hidden,
-            );
+            let hidden_weight =
+                params.tensor(&format!("{prefix}.weight_hh_l{k}"), &[gates, Some(hidden)])?;
             let bias_ih = params.tensor(&format!("{prefix}.bias_ih_l{k}"), &[gates])?;
             let bias_hh = params.tensor(&format!("{prefix}.bias_hh_l{k}"), &[gates])?;
             let bias = bias_ih
@@ -233,7 +228,7 @@ impl Lstm {
                         MatMut::from_row_major_slice_mut(step_gates, running, 4 * h),
                         Accum::Add,
                         MatRef::from_row_major_slice(previous, running, h),
-                        MatRef::from_row_major_slice(&layer.hidden_weight, h, 4 * h),
+                        MatRef::from_column_major_slice(&layer.hidden_weight, h, 4 * h),
                         1.0f32,
                         Par::Seq,
                     );
@@ -255,17 +250,6 @@ impl Lstm {
             out[i * h..(i + 1) * h].copy_from_slice(&below[row * h..(row + 1) * h]);
         }
     }
-}
-
-/// `[rows, cols]` row-major as `[cols, rows]` row-major.
-fn transpose(matrix: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0; rows * cols];
-    for (r, row) in matrix.chunks_exact(cols).enumerate() {
-        for (c, &v) in row.iter().enumerate() {
-            out[c * rows + r] = v;
-        }
-    }
-    out
 }
 
 /// One step of every running sequence (`gates` `[B_t, 4H]`, `cell` and
