@@ -47,14 +47,15 @@ impl Weights {
 }
 
 /// A dedicated rayon pool whose threads are joined when it is dropped, so
-/// a freed tracker leaves no thread (nor its thread-locals) behind.
-struct Pool {
+/// a freed tracker leaves no thread (nor its thread-locals) behind. The
+/// KITTI runner shares one between the sequences it tracks at once.
+pub(crate) struct Pool {
     pool: Option<rayon::ThreadPool>,
     threads: Arc<Mutex<Vec<JoinHandle<()>>>>,
 }
 
 impl Pool {
-    fn new(threads: usize) -> Result<Pool> {
+    pub(crate) fn new(threads: usize) -> Result<Pool> {
         limits::check_threads(threads).map_err(|p| Error::input("threads", p))?;
         let handles: Arc<Mutex<Vec<JoinHandle<()>>>> = Arc::default();
         let spawned = Arc::clone(&handles);
@@ -101,7 +102,7 @@ impl Drop for Pool {
 /// Runs `work` on a worker of `pool`, or of rayon's global pool: a step's
 /// parallel regions then start from inside the pool instead of each waking
 /// a worker and parking the caller.
-fn run_inside<R: Send>(pool: Option<&Pool>, work: impl FnOnce() -> R + Send) -> R {
+pub(crate) fn run_inside<R: Send>(pool: Option<&Pool>, work: impl FnOnce() -> R + Send) -> R {
     match pool.and_then(|p| p.pool.as_ref()) {
         Some(pool) => pool.install(work),
         None => rayon::scope(|_| work()),

@@ -275,3 +275,70 @@ fn contract_v2_overrides_reach_the_tracker() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("config.report_score"), "{err}");
 }
+
+/// Several sequences at `--threads 2` (tracked at once on a shared pool)
+/// write byte-identical results and selection dump to `--threads 1` (one
+/// after the other), the dump's rows in seqmap order; with one sequence's
+/// detections missing, the error names the first such sequence of the
+/// seqmap and the sequences before it keep their results.
+#[test]
+fn sequences_tracked_at_once_write_what_one_after_the_other_writes() {
+    let Some(data) = common::kitti_root() else {
+        return;
+    };
+    let scratch = Scratch::new();
+    let dir = scratch.dir();
+    let seqmap = dir.join("three.seqmap");
+    std::fs::write(
+        &seqmap,
+        "0003 empty 000000 000144\n0000 empty 000000 000154\n0017 empty 000000 000145\n",
+    )
+    .unwrap();
+    let outputs = |threads: &str| {
+        let res = dir.join(format!("res{threads}"));
+        let dump = dir.join(format!("selection{threads}.csv"));
+        let o = track_autoselect(
+            &data,
+            &seqmap,
+            &res,
+            &["--threads", threads, "--dump-selection", s(&dump)],
+        );
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let results: Vec<Vec<u8>> = ["0003", "0000", "0017"]
+            .iter()
+            .map(|seq| std::fs::read(res.join(format!("{seq}.txt"))).unwrap())
+            .collect();
+        (results, std::fs::read_to_string(dump).unwrap())
+    };
+    let (one, dump_one) = outputs("1");
+    let (two, dump_two) = outputs("2");
+    assert!(one.iter().all(|r| !r.is_empty()));
+    assert_eq!(one, two);
+    assert_eq!(dump_one, dump_two);
+    let order: Vec<&str> = dump_one
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    let first_of = |seq: &str| order.iter().position(|s| *s == seq).unwrap();
+    assert!(first_of("0003") < first_of("0000") && first_of("0000") < first_of("0017"));
+
+    // A data directory without the detections of 0000 and 0017.
+    let partial = dir.join("partial");
+    let cars = partial.join("detections/pointrcnn/Car");
+    std::fs::create_dir_all(&cars).unwrap();
+    std::fs::copy(
+        data.join("detections/pointrcnn/Car/0003.txt"),
+        cars.join("0003.txt"),
+    )
+    .unwrap();
+    std::os::unix::fs::symlink(data.join("calib"), partial.join("calib")).unwrap();
+    let res = dir.join("res_partial");
+    let o = track_autoselect(&partial, &seqmap, &res, &["--threads", "2"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("0000.txt"), "{err}");
+    assert!(!err.contains("0017.txt"), "{err}");
+    assert_eq!(std::fs::read(res.join("0003.txt")).unwrap(), one[0]);
+    assert!(!res.join("0017.txt").exists());
+}

@@ -97,7 +97,7 @@ pub fn run(args: &TrackArgs) -> Result<(), CliError> {
         args.out.display()
     );
     println!(
-        "throughput: {total} frames in {wall:.3} s = {:.0} frames/s (tracker alone: {:.0} frames/s)",
+        "throughput: {total} frames in {wall:.3} s = {:.0} frames/s (one tracker alone: {:.0} frames/s)",
         total as f64 / wall.max(1e-9),
         total as f64 / summary.tracking_seconds.max(1e-9)
     );

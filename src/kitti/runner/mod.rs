@@ -17,6 +17,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use rayon::prelude::*;
 use thiserror::Error;
 
 mod partial;
@@ -32,6 +33,7 @@ use crate::kitti::eval::selection::SELECTION_DUMP_HEADER;
 use crate::kitti::eval::EvalError;
 use crate::kitti::{self, Detection, KittiError, SeqmapEntry, TrackResult};
 use crate::sensor::{Calib, ObjectClass};
+use crate::session::{run_inside, Pool};
 
 /// Errors of a tracking run. File-level errors carry the file and line
 /// from the readers.
@@ -224,7 +226,9 @@ pub struct TrackSummary {
     pub frames: u64,
     /// Objects written over all results files.
     pub objects: usize,
-    /// Seconds spent in the trackers (reading inputs excluded).
+    /// Seconds spent in the trackers (reading inputs excluded), summed
+    /// over the sequences: with sequences tracked at once, more than the
+    /// run's wall time.
     pub tracking_seconds: f64,
 }
 
@@ -243,14 +247,21 @@ pub fn record_path(base: &Path, sequence: &str, several: bool) -> PathBuf {
     base.with_file_name(name)
 }
 
-/// Tracks every sequence of `job` in order and writes its results file
-/// (each written whole, then renamed into place); calls `tick` with the
-/// sequence after each frame. The selection dump is written as
-/// `<file>.partial` and renamed into place only when every sequence
-/// succeeded: a failed run leaves none.
+/// Tracks every sequence of `job` and writes its results file (each
+/// written whole, then renamed into place); calls `tick` with the sequence
+/// after each frame. The selection dump is written as `<file>.partial` and
+/// renamed into place only when every sequence succeeded: a failed run
+/// leaves none.
+///
+/// With more than one worker thread (`--threads` 0, one a core, or 2 and
+/// up) the sequences run at once, each tracker on the pool they share;
+/// with one, one after the other. Each sequence's tracker is its own, so
+/// the outputs are the same either way; they are written in seqmap order,
+/// and a failure is reported for the first failing sequence in that order
+/// (the results of the sequences before it are written).
 pub fn track_split(
     job: &TrackJob,
-    mut tick: impl FnMut(&SeqmapEntry) + Send,
+    tick: impl FnMut(&SeqmapEntry) + Send,
 ) -> Result<TrackSummary, RunError> {
     let mut dump = match &job.dump_selection {
         Some(path) => {
@@ -261,38 +272,92 @@ pub fn track_split(
         }
         None => None,
     };
+    let tick = std::sync::Mutex::new(tick);
+    let several = job.sequences.len() > 1;
+    let run = |entry: &SeqmapEntry, options: &TrackerOptions| {
+        let input = load_sequence_input(&job.data, job.class, entry)?;
+        let t0 = Instant::now();
+        let mut rows = Vec::new();
+        let record = job
+            .record
+            .as_ref()
+            .map(|p| record_path(p, &entry.name, several));
+        let results = track_sequence(
+            job.kind,
+            job.class,
+            options,
+            &job.data,
+            &input,
+            dump.is_some()
+                .then_some(&mut rows as &mut (dyn Write + Send)),
+            record.as_deref(),
+            || (tick.lock().unwrap_or_else(|p| p.into_inner()))(entry),
+        )?;
+        Ok(SequenceRun {
+            results,
+            dump: rows,
+            seconds: t0.elapsed().as_secs_f64(),
+        })
+    };
+    let runs: Vec<Result<SequenceRun, RunError>> = match job.options.flags.threads {
+        1 => {
+            let mut runs = Vec::new();
+            for entry in &job.sequences {
+                let outcome = run(entry, &job.options);
+                let failed = outcome.is_err();
+                runs.push(outcome);
+                if failed {
+                    break;
+                }
+            }
+            runs
+        }
+        threads => {
+            let pool = match threads {
+                0 => None,
+                n => Some(Pool::new(n)?),
+            };
+            // The trackers run on the shared pool instead of pools of their own.
+            let mut shared = job.options.clone();
+            shared.flags.threads = 0;
+            run_inside(pool.as_ref(), || {
+                job.sequences
+                    .par_iter()
+                    .map(|entry| run(entry, &shared))
+                    .collect()
+            })
+        }
+    };
     let mut summary = TrackSummary {
         sequences: job.sequences.len(),
         ..TrackSummary::default()
     };
-    for entry in &job.sequences {
-        let input = load_sequence_input(&job.data, job.class, entry)?;
-        let t0 = Instant::now();
-        let sink = dump
-            .as_mut()
-            .map(|f| &mut f.writer as &mut (dyn Write + Send));
-        let record = job
-            .record
-            .as_ref()
-            .map(|p| record_path(p, &entry.name, job.sequences.len() > 1));
-        let results = track_sequence(
-            job.kind,
-            job.class,
-            &job.options,
-            &job.data,
-            &input,
-            sink,
-            record.as_deref(),
-            || tick(entry),
-        );
-        summary.tracking_seconds += t0.elapsed().as_secs_f64();
-        let results = results?;
+    for (entry, outcome) in job.sequences.iter().zip(runs) {
+        let SequenceRun {
+            results,
+            dump: rows,
+            seconds,
+        } = outcome?;
+        summary.tracking_seconds += seconds;
         summary.objects += results.len();
         summary.frames += u64::from(entry.frame_count);
+        if let Some(file) = dump.as_mut() {
+            file.writer
+                .write_all(&rows)
+                .map_err(|e| file.error("cannot write", e))?;
+        }
         kitti::write_results(&job.out, &entry.name, &results)?;
     }
     if let Some(file) = dump {
         file.finish()?;
     }
     Ok(summary)
+}
+
+/// One sequence tracked by [`track_split`]: its results, its selection
+/// dump rows and how long its frames took.
+struct SequenceRun {
+    results: Vec<TrackResult>,
+    dump: Vec<u8>,
+    seconds: f64,
 }

@@ -106,8 +106,10 @@ pub struct TrackerFlags {
     /// autoselect: accept a match when its affinity reaches this.
     #[cfg_attr(feature = "cli", arg(long))]
     pub affinity_threshold: Option<f32>,
-    /// autoselect: worker threads of the tracker's own pool (0: rayon's
-    /// global pool, one per core). Outputs do not depend on it.
+    /// Worker threads (0: rayon's global pool, one per core). With more
+    /// than one, a seqmap's sequences are tracked at once on a pool they
+    /// share; a single learned tracker (`demo`, Python's `Tracker`) gets a
+    /// pool of its own. Outputs do not depend on it.
     #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
     pub threads: usize,
     /// autoselect (contract v2): what the selection gates, every use of a
