@@ -184,24 +184,20 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
     };
     let mut affinity = vec![0.0; GNN_NODES * GNN_NODES];
     let mut scratch = GnnScratch::default();
-    gnn.forward(
-        &tracklets,
-        &detections,
-        &edges,
-        &geometry,
-        &mut scratch,
-        &mut affinity,
-    )?;
-    timings.push(time("gnn", warmup, runs, || {
-        // Checked once above; the same arguments cannot fail here.
-        let _ = gnn.forward(
+    let mut forward = || {
+        gnn.forward(
             &tracklets,
             &detections,
             &edges,
             &geometry,
             &mut scratch,
             &mut affinity,
-        );
+        )
+    };
+    forward()?;
+    timings.push(time("gnn", warmup, runs, || {
+        // Checked once above; the same arguments cannot fail here.
+        let _ = forward();
     }));
     Ok(timings)
 }
