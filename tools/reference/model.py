@@ -1,6 +1,6 @@
 """PyTorch reference of the AutoSelect / GNN3DMOT model contract.
 
-Written from /work/shared/spec/MODEL.md (the model contract). The module tree
+Written from ../shared/spec/MODEL.md (the model contract). The module tree
 is laid out so that ``state_dict()`` names are exactly the contract's tensor
 names. Everything runs in eval mode on CPU in float32.
 

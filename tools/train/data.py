@@ -28,8 +28,6 @@ from scipy.optimize import linear_sum_assignment
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 KITTI = os.environ.get("KITTI_ROOT", os.path.join(os.path.dirname(REPO), "shared", "data", "kitti"))
-if not os.path.isdir(KITTI):
-    KITTI = "/work/shared/data/kitti"
 
 TRAIN_SEQS = ["0000", "0002", "0003", "0004", "0005", "0007", "0009", "0011", "0017", "0020"]
 HELDOUT = ["0000", "0005", "0011"]           # cross-validation hold-out (never trained on)
