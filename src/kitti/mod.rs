@@ -21,7 +21,7 @@
 //! panics on any input.
 
 use std::fmt::Write as _;
-use std::io::{BufReader, Write as _};
+use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
@@ -224,6 +224,7 @@ mod calib;
 mod detections;
 pub mod eval;
 mod labels;
+mod partial;
 mod results;
 pub mod runner;
 pub mod scene;
@@ -235,6 +236,7 @@ mod tests;
 pub use calib::*;
 pub use detections::*;
 pub use labels::*;
+pub use partial::PartialFile;
 pub use results::*;
 pub use sensors::*;
 pub use seqmap::*;

@@ -37,60 +37,46 @@ pub fn observation_angle(b: &Box3d) -> f64 {
 /// does not evaluate at its invalid default).
 pub fn format_result_line(r: &TrackResult) -> String {
     let alpha = r.alpha.unwrap_or_else(|| observation_angle(&r.box3d));
-    let b = &r.box3d;
     let mut s = String::with_capacity(160);
     let _ = write!(
         s,
-        "{} {} {} -1 -1 {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6}",
+        "{} {} {} -1 -1 {alpha:.6}",
         r.frame,
         r.track_id,
-        r.class.kitti_name(),
-        alpha,
-        r.bbox2d[0],
-        r.bbox2d[1],
-        r.bbox2d[2],
-        r.bbox2d[3],
-        b.h,
-        b.w,
-        b.l,
-        b.x,
-        b.y,
-        b.z,
-        b.ry,
-        r.score
+        r.class.kitti_name()
     );
+    for v in r.numeric_fields() {
+        let _ = write!(s, " {v:.6}");
+    }
     s
 }
 
+impl TrackResult {
+    /// The line's values after alpha, in file order: `x1 y1 x2 y2 h w l x
+    /// y z rot_y score`.
+    fn numeric_fields(&self) -> [f64; 12] {
+        let (c, b) = (&self.bbox2d, &self.box3d);
+        [
+            c[0], c[1], c[2], c[3], b.h, b.w, b.l, b.x, b.y, b.z, b.ry, self.score,
+        ]
+    }
+}
+
 /// Writes one sequence's results to `dir/<sequence>.txt` (creating `dir`),
-/// one line a record in the given order. The file is written to a temporary
-/// name and renamed into place, so an interrupted run never leaves a
-/// half-written results file. Non-finite values are refused.
+/// one line a record in the given order. The file is written as a
+/// [`PartialFile`], so an interrupted run never leaves a half-written
+/// results file. Non-finite values are refused.
 pub fn write_results(
     dir: &Path,
     sequence: &str,
     records: &[TrackResult],
 ) -> Result<PathBuf, KittiError> {
-    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, "cannot create directory", e))?;
     let path = dir.join(format!("{sequence}.txt"));
     let mut text = String::with_capacity(records.len() * 160);
     for (index, r) in records.iter().enumerate() {
-        let b = &r.box3d;
-        let all = [
-            r.bbox2d[0],
-            r.bbox2d[1],
-            r.bbox2d[2],
-            r.bbox2d[3],
-            b.h,
-            b.w,
-            b.l,
-            b.x,
-            b.y,
-            b.z,
-            b.ry,
-            r.score,
-        ];
-        if all.iter().any(|v| !v.is_finite()) || r.alpha.is_some_and(|a| !a.is_finite()) {
+        if r.numeric_fields().iter().any(|v| !v.is_finite())
+            || r.alpha.is_some_and(|a| !a.is_finite())
+        {
             return Err(KittiError::InvalidRecord {
                 path,
                 index,
@@ -100,13 +86,8 @@ pub fn write_results(
         text.push_str(&format_result_line(r));
         text.push('\n');
     }
-    let tmp = dir.join(format!(".{sequence}.txt.tmp"));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(|e| io_err(&tmp, "cannot create", e))?;
-        f.write_all(text.as_bytes())
-            .map_err(|e| io_err(&tmp, "cannot write", e))?;
-        f.sync_all().map_err(|e| io_err(&tmp, "cannot sync", e))?;
-    }
-    std::fs::rename(&tmp, &path).map_err(|e| io_err(&path, "cannot rename into place", e))?;
+    let mut file = PartialFile::create(&path)?;
+    file.write(text.as_bytes())?;
+    file.finish()?;
     Ok(path)
 }

@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use autoselect::kitti::eval::{Criterion, EvalReport, SummaryValue};
+use autoselect::kitti::PartialFile;
 use autoselect::sensor::ObjectClass;
 
 /// Default data directory (relative to the working directory, i.e. the
@@ -79,23 +80,15 @@ pub fn report_json(r: &EvalReport) -> serde_json::Value {
 
 /// Writes a JSON value to a file (pretty, trailing newline), atomically.
 pub fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), CliError> {
-    let io = |action, source| CliError::Io {
-        path: path.to_path_buf(),
-        action,
-        source,
-    };
     let mut text = serde_json::to_string_pretty(value).map_err(|e| CliError::Io {
         path: path.to_path_buf(),
         action: "cannot serialise JSON",
         source: std::io::Error::other(e),
     })?;
     text.push('\n');
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| io("cannot create directory", e))?;
-    }
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text).map_err(|e| io("cannot write", e))?;
-    std::fs::rename(&tmp, path).map_err(|e| io("cannot rename into place", e))
+    let mut file = PartialFile::create(path)?;
+    file.write(text.as_bytes())?;
+    Ok(file.finish()?)
 }
 
 /// Formats an IoU threshold as a JSON key / row label (`0.25`, `0.5`).

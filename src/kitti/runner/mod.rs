@@ -20,10 +20,8 @@ use std::time::Instant;
 use rayon::prelude::*;
 use thiserror::Error;
 
-mod partial;
 mod trackers;
 
-use partial::PartialFile;
 pub use trackers::{
     default_weights, FrameTracker, ReportArg, SequenceFrame, StepError, TrackerFlags, TrackerKind,
     TrackerOptions,
@@ -31,7 +29,7 @@ pub use trackers::{
 
 use crate::kitti::eval::selection::SELECTION_DUMP_HEADER;
 use crate::kitti::eval::EvalError;
-use crate::kitti::{self, Detection, KittiError, SeqmapEntry, TrackResult};
+use crate::kitti::{self, Detection, KittiError, PartialFile, SeqmapEntry, TrackResult};
 use crate::sensor::{Calib, ObjectClass};
 use crate::session::{run_inside, Pool};
 
@@ -266,8 +264,7 @@ pub fn track_split(
     let mut dump = match &job.dump_selection {
         Some(path) => {
             let mut file = PartialFile::create(path)?;
-            writeln!(file.writer, "{SELECTION_DUMP_HEADER}")
-                .map_err(|e| file.error("cannot write", e))?;
+            file.write(format!("{SELECTION_DUMP_HEADER}\n").as_bytes())?;
             Some(file)
         }
         None => None,
@@ -342,9 +339,7 @@ pub fn track_split(
         summary.objects += results.len();
         summary.frames += u64::from(entry.frame_count);
         if let Some(file) = dump.as_mut() {
-            file.writer
-                .write_all(&rows)
-                .map_err(|e| file.error("cannot write", e))?;
+            file.write(&rows)?;
         }
         kitti::write_results(&job.out, &entry.name, &results)?;
     }
