@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use autoselect::pipeline::geometry::Box3d;
 use autoselect::sensor::Image;
-use autoselect::sensor::{Calib, ObjectClass};
+use autoselect::sensor::ObjectClass;
 use autoselect::tracker::{Detection, Frame, Tracker};
 use autoselect::{Config, Model};
 
@@ -65,22 +65,6 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn calibration() -> Calib {
-    Calib {
-        p2: [
-            [721.5377, 0.0, 609.5593, 44.85728],
-            [0.0, 721.5377, 172.854, 0.2163791],
-            [0.0, 0.0, 1.0, 0.002745884],
-        ],
-        r0_rect: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        tr_velo_to_cam: [
-            [0.0, -1.0, 0.0, 0.0],
-            [0.0, 0.0, -1.0, 0.0],
-            [1.0, 0.0, 0.0, 0.0],
-        ],
-    }
-}
-
 /// Static cars (so tracklets persist) plus one clutter detection that moves
 /// each frame; every frame has the same number of detections.
 fn detections(f: usize) -> Vec<Detection> {
@@ -124,7 +108,7 @@ fn scan() -> Vec<[f32; 4]> {
 }
 
 fn step_frames(tracker: &mut Tracker, frames: std::ops::Range<usize>, pixels: &[u8]) -> usize {
-    let calib = calibration();
+    let calib = common::calibration();
     let points = scan();
     let dets: Vec<Vec<Detection>> = frames.clone().map(detections).collect();
     let image = Image::new(1242, 375, 3 * 1242, pixels).unwrap();
@@ -236,7 +220,7 @@ fn smaller_frames_allocate_nothing_after_larger_ones(
 ) {
     let pixels = pixels();
     let image = Image::new(1242, 375, 3 * 1242, &pixels).unwrap();
-    let calib = calibration();
+    let calib = common::calibration();
     let points = scan();
     let mut tracker = make();
     let mut rng = common::Rng::new(77);

@@ -88,3 +88,22 @@ impl Scratch {
         self.0.path().join(name)
     }
 }
+
+/// A KITTI-like calibration: sequence 0000's P2, identity rectification
+/// and LiDAR axes permuted into the camera's.
+pub fn calibration() -> autoselect::sensor::Calib {
+    use autoselect::sensor::Calib;
+    Calib {
+        p2: [
+            [721.5377, 0.0, 609.5593, 44.85728],
+            [0.0, 721.5377, 172.854, 0.2163791],
+            [0.0, 0.0, 1.0, 0.002745884],
+        ],
+        r0_rect: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        tr_velo_to_cam: [
+            [0.0, -1.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+        ],
+    }
+}

@@ -8,10 +8,10 @@ use crate::common;
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
-use crate::common::{model_tensors, serialize, Rng, Spec};
+use crate::common::{calibration, model_tensors, serialize, Rng, Spec};
 use autoselect::pipeline::geometry::Box3d;
 use autoselect::sensor::Image;
-use autoselect::sensor::{Calib, ObjectClass};
+use autoselect::sensor::ObjectClass;
 use autoselect::tracker::{Detection, Frame, MultiClassTracker, Tracker};
 use autoselect::{Config, Error, Model};
 
@@ -29,22 +29,6 @@ fn motion_only() -> Spec {
         appearance3d: None,
         appearance2d: None,
         ..Spec::narrow()
-    }
-}
-
-fn calibration() -> Calib {
-    Calib {
-        p2: [
-            [721.5377, 0.0, 609.5593, 44.85728],
-            [0.0, 721.5377, 172.854, 0.2163791],
-            [0.0, 0.0, 1.0, 0.002745884],
-        ],
-        r0_rect: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        tr_velo_to_cam: [
-            [0.0, -1.0, 0.0, 0.0],
-            [0.0, 0.0, -1.0, 0.0],
-            [1.0, 0.0, 0.0, 0.0],
-        ],
     }
 }
 
