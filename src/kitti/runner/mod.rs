@@ -1,10 +1,11 @@
 //! Tracking KITTI sequences from a data directory (feature `kitti`): the
 //! directory layout ([`DataLayout`]), the per-frame tracker interface and
-//! its two implementations (`trackers`), one sequence's run ([`track_sequence`], with the
-//! selection dump and the record) and a whole seqmap's run writing one
-//! results file a sequence ([`track_split`]; outputs complete or absent,
-//! `partial`). The CLI's `track`, `sweep`
-//! and `demo` and the Python package's `track_kitti` all go through it.
+//! its two implementations (`trackers`), one sequence's run
+//! ([`track_sequence`], with the selection dump and the record) and a whole
+//! seqmap's run writing one results file a sequence ([`track_split`];
+//! every output complete or absent, through [`PartialFile`]). The CLI's
+//! `track`, `sweep` and `demo` and the Python package's `track_kitti` all
+//! go through it.
 //!
 //! Every tracker is driven the same way: one instance per sequence, stepped
 //! once for every frame `0..frame_count` of the seqmap (also frames without
