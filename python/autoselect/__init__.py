@@ -32,6 +32,7 @@ from ._native import (
     StepResult,
     Tracker,
     __version__,
+    default_weights,
     read_calib,
     read_seqmap,
     verify,
@@ -47,6 +48,7 @@ __all__ = [
     "StepResult",
     "Tracker",
     "__version__",
+    "default_weights",
     "evaluate",
     "read_calib",
     "read_seqmap",
@@ -97,7 +99,8 @@ def track_kitti(
     The same run and the same files as ``autoselect track --data DATA
     --seqmap SEQMAP --class CLS --tracker TRACKER --out OUT``: ``seqmap``
     ``None`` is ``DATA/splits/train.seqmap``; ``weights`` ``None`` is
-    ``weights/<class>_frame.safetensors`` (relative to the working
+    ``default_weights(cls)``
+    (``weights/<class>_instance.safetensors``, relative to the working
     directory) for the learned tracker; ``dump_selection`` and ``record``
     as ``--dump-selection`` and ``--record``; ``sequences`` restricts the
     run to those names of the seqmap. Keyword ``overrides`` are the CLI's

@@ -106,6 +106,8 @@ class Tracker:
 
 def read_calib(path: _Path) -> Calib: ...
 def read_seqmap(path: _Path) -> List[Tuple[str, int]]: ...
+def default_weights(cls: str) -> str:
+    """weights/<class>_instance.safetensors: the learned tracker's weights when none are given."""
 def verify(weights: _Path, case: _Path) -> Dict[str, Any]:
     """{"outputs": [{"name", "shape", "max_abs_error", "tolerance", "passed"}], "passed": bool}"""
 def evaluate(

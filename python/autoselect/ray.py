@@ -87,7 +87,7 @@ def track_kitti(
     out = Path(os.path.abspath(out))
     if weights is None and tracker == "autoselect":
         # The CLI's default, resolved here: workers run elsewhere.
-        weights = f"weights/{cls.lower()}_frame.safetensors"
+        weights = autoselect.default_weights(cls)
     if weights is not None:
         weights = os.path.abspath(weights)
     out.mkdir(parents=True, exist_ok=True)

@@ -106,6 +106,18 @@ pub(crate) fn read_seqmap(path: PathBuf) -> PyResult<Vec<(String, u32)>> {
         .collect())
 }
 
+/// default_weights(cls) -> str
+///
+/// The weights `track_kitti` and `autoselect track` use for the learned
+/// tracker when none are given: `weights/<class>_instance.safetensors`,
+/// relative to the working directory.
+#[pyfunction]
+pub(crate) fn default_weights(cls: &str) -> PyResult<String> {
+    Ok(kitti::runner::default_weights(parse_class(cls)?)
+        .display()
+        .to_string())
+}
+
 /// verify(weights, case) -> dict
 ///
 /// Runs the engine on a golden case exported from PyTorch and compares

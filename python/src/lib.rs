@@ -137,7 +137,7 @@ fn parse_class(name: &str) -> PyResult<ObjectClass> {
 mod dataset;
 mod tracking;
 
-use dataset::{evaluate, read_calib, read_seqmap, track_kitti, verify, Calib};
+use dataset::{default_weights, evaluate, read_calib, read_seqmap, track_kitti, verify, Calib};
 use tracking::{Model, StepResult, Tracker};
 
 #[pymodule]
@@ -149,6 +149,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<StepResult>()?;
     m.add_function(wrap_pyfunction!(read_calib, m)?)?;
     m.add_function(wrap_pyfunction!(read_seqmap, m)?)?;
+    m.add_function(wrap_pyfunction!(default_weights, m)?)?;
     m.add_function(wrap_pyfunction!(verify, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(track_kitti, m)?)?;

@@ -57,6 +57,7 @@ def files_of(directory):
     "tracker, weights, overrides, flags",
     [
         ("autoselect", "car_frame.safetensors", {}, []),
+        ("autoselect", None, {}, []),  # both default to autoselect.default_weights("Car")
         ("autoselect", "car_instance.safetensors", {"max_age": 4, "lambda_threshold": 0.3},
          ["--max-age", "4", "--lambda-threshold", "0.3"]),
         ("autoselect", "car_instance.safetensors",

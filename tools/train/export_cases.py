@@ -110,8 +110,13 @@ def main():
     torch.set_num_threads(1)
     torch.use_deterministic_algorithms(True)
     root = D.REPO
-    infos = {n: export_one(n, root) for n in args.names.split(",")}
-    with open(os.path.join(root, "fixtures", "shipped", "CASES.json"), "w") as f:
+    index = os.path.join(root, "fixtures", "shipped", "CASES.json")
+    infos = {}
+    if os.path.exists(index):  # a partial --names run keeps the other cases' entries
+        with open(index) as f:
+            infos = json.load(f)
+    infos.update({n: export_one(n, root) for n in args.names.split(",")})
+    with open(index, "w") as f:
         json.dump(infos, f, indent=1, sort_keys=True)
         f.write("\n")
 

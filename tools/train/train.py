@@ -75,11 +75,12 @@ IMAGENET_STD = [0.229, 0.224, 0.225]
 
 # tracker settings written into the metadata; the tuned ones (TUNED) come
 # from tools/train/tune.py on the inner validation part (weights/README.md)
+# min_hits / max_age are the Kalman baseline's per-class settings (AB3DMOT).
 TRACKER = {
-    cls: dict(history=5, edge_gate_m=3.5, affinity_threshold=0.5, min_hits=3, max_age=2,
+    cls: dict(history=5, edge_gate_m=3.5, affinity_threshold=0.5, min_hits=min_hits, max_age=max_age,
               lambda_threshold=0.1, score_threshold=2.5, selection_gates="births",
               crop_size=32, num_points=32)
-    for cls in ("Car", "Pedestrian", "Cyclist")
+    for cls, min_hits, max_age in (("Car", 3, 2), ("Pedestrian", 1, 4), ("Cyclist", 3, 4))
 }
 # The training data and the training graph use these fixed values, so the
 # tuned tracker metadata below never changes the trained weights.
@@ -91,7 +92,7 @@ INT_KEYS = ("history", "min_hits", "max_age", "crop_size", "num_points")
 # per (class, selection) overrides of TRACKER (tuned values)
 TUNED = {
     ("Car", "frame"): dict(tau_offset=0.5),          # tau' = tau + offset (bias of select.frame.4)
-    ("Car", "instance"): dict(lambda_threshold=0.05),
+    ("Car", "instance"): dict(lambda_threshold=0.05, report_score="lambda"),
     ("Car", "none"): dict(score_threshold=1.0),
 }
 

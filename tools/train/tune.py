@@ -10,7 +10,8 @@ sequences (data.inner_split: the first data.VAL_FRAC of each data.FIT
 sequence), never on the hold-out. Keys the CLI can override are passed as
 `--key value`; the others (`tau_offset`, `selection_gates`, `report_score`)
 go into a temporary copy of the weights file. The score of a row is the mean
-of sAMOTA and MOTA over 3D IoU 0.25 and 0.7; rows are printed best last.
+of sAMOTA and MOTA over 3D IoU 0.25 and 0.7 for Car, of sAMOTA over 0.25 and
+0.5 for Pedestrian and Cyclist (EVAL_IOUS, SCORED); rows are printed best last.
 
 `AUTOSELECT_BIN` overrides the engine binary. The engine steps frames 0..count-1 of a seqmap line and refuses records past
 them, so the validation view is a temporary data directory with the head of
@@ -41,7 +42,12 @@ import stwrite  # noqa: E402
 ENGINE = os.environ.get("AUTOSELECT_BIN", os.path.join(D.REPO, "target", "release", "autoselect"))
 CLI_KEYS = ("min_hits", "max_age", "history", "lambda_threshold", "edge_gate_m", "affinity_threshold",
             "score_threshold")
-EVAL_IOUS = ("0.25", "0.7")
+# The tuning score: the mean of sAMOTA and MOTA over these IoUs for Car;
+# sAMOTA only for Pedestrian and Cyclist, whose MOTA at tight IoUs is far
+# below zero for every tracker (a handful of GT boxes per frame) and whose
+# aim is the baseline's sAMOTA.
+EVAL_IOUS = {"Car": ("0.25", "0.7"), "Pedestrian": ("0.25", "0.5"), "Cyclist": ("0.25", "0.5")}
+SCORED = {"Car": ("sAMOTA", "MOTA"), "Pedestrian": ("sAMOTA",), "Cyclist": ("sAMOTA",)}
 
 
 def with_tau_offset(sd, offset: float):
@@ -91,29 +97,46 @@ def validation_view(cls: str, seqs: List[str], root: str) -> str:
 
 
 def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str) -> Dict:
-    """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON."""
+    """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON,
+    and for a learned tracker under "selection" the paper's selection measure of the run
+    (`autoselect selection-report` on its `--dump-selection`)."""
     cmd = [ENGINE, "track", "--data", root, "--seqmap", seqmap, "--class", cls, "--out", out]
-    cmd += ["--tracker", "kalman"] if weights is None else ["--tracker", "autoselect", "--weights", weights]
+    cmd += ["--tracker", "kalman"] if weights is None else [
+        "--tracker", "autoselect", "--weights", weights, "--dump-selection", out + ".csv"]
     for k, v in cli.items():
         cmd.append(f"--{k.replace('_', '-')}={v}")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     js = out + ".json"
     subprocess.run([ENGINE, "eval", "--class", cls.lower(), "--seqmap", seqmap, "--labels",
-                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS), "--json", js, out],
+                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, out],
                    check=True, stdout=subprocess.DEVNULL)
     with open(js) as f:
         (per_iou,) = json.load(f).values()
+    if weights is not None:
+        subprocess.run([ENGINE, "selection-report", "--class", cls, "--data", root, "--seqmap", seqmap,
+                        "--json", out + ".selection.json", out + ".csv"], check=True, stdout=subprocess.DEVNULL)
+        with open(out + ".selection.json") as f:
+            per_iou["selection"] = json.load(f)
     return per_iou
 
 
-def score(per_iou: Dict) -> float:
-    return sum(per_iou[i]["sAMOTA"] + per_iou[i]["MOTA"] for i in EVAL_IOUS) / (2 * len(EVAL_IOUS))
+def score(cls: str, per_iou: Dict) -> float:
+    values = [per_iou[i][m] for i in EVAL_IOUS[cls] for m in SCORED[cls]]
+    return sum(values) / len(values)
 
 
-def row(desc: str, r: Dict) -> str:
-    return f"{desc}: score {100 * score(r):.2f} " + " ".join(
+def row(cls: str, desc: str, r: Dict) -> str:
+    return f"{desc}: score {100 * score(cls, r):.2f} " + " ".join(
         f"| IoU {i}: sAMOTA {100 * r[i]['sAMOTA']:.2f} MOTA {100 * r[i]['MOTA']:.2f} IDS {r[i]['IDS']} "
-        f"FP {r[i]['FP']} FN {r[i]['FN']}" for i in EVAL_IOUS)
+        f"FP {r[i]['FP']} FN {r[i]['FN']}" for i in EVAL_IOUS[cls]) + selection_measure(r)
+
+
+def selection_measure(r: Dict) -> str:
+    if "selection" not in r:
+        return ""
+    s = r["selection"]
+    lost = 100 * (s["recall_before"] - s["recall_after"])
+    return f" | selection: FP removed {100 * s['fp_removed']:.1f} %, recall lost {lost:.2f} points"
 
 
 def main():
@@ -151,7 +174,7 @@ def main():
         root = os.path.join(td, "data")
         seqmap = validation_view(md0["class"], seqs, root)
         if args.kalman:
-            print(row("kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"))))
+            print(row(md0["class"], "kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"))))
         for n, combo in enumerate(itertools.product(*vals)):
             setting = dict(zip(keys, combo))
             cli = {k: v for k, v in setting.items() if k in CLI_KEYS}
@@ -161,9 +184,9 @@ def main():
                 weights = os.path.join(td, f"w{n}.safetensors")
                 rewrite(sd, {**md0, **in_file}, weights)
             r = run_engine(md0["class"], weights, cli, root, seqmap, os.path.join(td, f"out{n}"))
-            line = row(" ".join(f"{k}={v}" for k, v in setting.items()), r)
+            line = row(md0["class"], " ".join(f"{k}={v}" for k, v in setting.items()), r)
             print(line, flush=True)
-            rows.append((score(r), line))
+            rows.append((score(md0["class"], r), line))
     rows.sort()
     print("best:", rows[-1][1])
 

@@ -20,8 +20,8 @@ use autoselect::kitti::runner::{track_sequence, SequenceInput, TrackerKind, Trac
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Weights of the AutoSelect tracker.
-    #[arg(long, default_value = "weights/car_frame.safetensors")]
+    /// Weights of the AutoSelect tracker (the default model of `track`).
+    #[arg(long, default_value = "weights/car_instance.safetensors")]
     pub weights: PathBuf,
     /// Weights of the same tracker without selection (skipped when absent).
     #[arg(long, default_value = "weights/car_none.safetensors")]

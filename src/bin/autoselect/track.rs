@@ -35,7 +35,7 @@ pub struct TrackArgs {
     #[arg(long, allow_hyphen_values = true)]
     pub score_threshold: Option<f32>,
     /// Weights file of a learned tracker (autoselect; default
-    /// weights/<class>_frame.safetensors when present). Refused by kalman.
+    /// weights/<class>_instance.safetensors when present). Refused by kalman.
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Write the learned selection of every detection to this CSV file:

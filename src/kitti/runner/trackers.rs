@@ -197,10 +197,12 @@ fn spelled<T>(
 }
 
 /// The weights a learned tracker of `class` uses without `--weights`:
-/// `weights/<class>_frame.safetensors` (lower case), when that file exists.
+/// `weights/<class>_instance.safetensors` (lower case), when that file
+/// exists: the instance-level selector reporting lambda, the shipped model
+/// that beats the Kalman baseline on held-out data (weights/README.md).
 pub fn default_weights(class: ObjectClass) -> PathBuf {
     PathBuf::from("weights").join(format!(
-        "{}_frame.safetensors",
+        "{}_instance.safetensors",
         class.kitti_name().to_ascii_lowercase()
     ))
 }
