@@ -321,12 +321,12 @@ def inner_val_seqmap(path: str, seqs):
 _CACHE: Dict[Tuple, List[Frame]] = {}
 
 
-def load(cls: str, seqs, history: int = 5, max_age: int = 2) -> List[Frame]:
+def load(cls: str, seqs, history: int = 5, max_age: int = 2, fp_tracklets: bool = False) -> List[Frame]:
     out = []
     for s in seqs:
-        key = (cls, s, history, max_age)
+        key = (cls, s, history, max_age, fp_tracklets)
         if key not in _CACHE:
-            _CACHE[key] = build_frames(cls, s, history, max_age)
+            _CACHE[key] = build_frames(cls, s, history, max_age, fp_tracklets)
         out.extend(_CACHE[key])
     return out
 

@@ -156,6 +156,7 @@ class T:
         self.label = torch.tensor(fr.label, dtype=torch.int64)
         self.gid = torch.tensor(fr.gid, dtype=torch.int64)
         self.tgid = torch.tensor(fr.trk_gid, dtype=torch.int64)
+        self.blind = False   # selection heads see no tracklets (--sel-blind)
         tp = fr.det3[fr.label == 1, 7]
         self.tau = float(min(tp.min() - S_BUFF, S_UPPER)) if len(tp) else S_UPPER
 
@@ -178,6 +179,24 @@ def truncate(t: T, gen: torch.Generator, p: float) -> T:
     c.trk3 = torch.gather(t.trk3, 1, idx.unsqueeze(2).expand(-1, -1, 8))
     c.trk2 = torch.gather(t.trk2, 1, idx.unsqueeze(2).expand(-1, -1, 4))
     c.len = new_len
+    return c
+
+
+def blind(t: T, gen: torch.Generator, p: float) -> T:
+    """Augmentation: with probability p the selection heads of the frame see
+    no tracklet (the frame head's max and the instance head's tracklet max
+    over the detections only); the GNN still sees them. Training tracklets
+    exist only for ground-truth objects, so without it the heads learn "a
+    tracklet exists, hence the detections are true" and, with births gating,
+    a tracker that holds no tracklet never starts one."""
+    if p <= 0:
+        return t
+    u = float(torch.rand(1, generator=gen))
+    if u >= p:
+        return t
+    c = object.__new__(T)
+    c.__dict__.update(t.__dict__)
+    c.blind = True
     return c
 
 
@@ -204,7 +223,7 @@ def project_2d(b3: torch.Tensor, p2: torch.Tensor) -> torch.Tensor:
     return torch.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1).float()
 
 
-def augment(t: T, gen: torch.Generator, p: float) -> T:
+def augment(t: T, gen: torch.Generator, p: float, shift: float = 4.0) -> T:
     """With probability p, one rigid bird's-eye-view transform of every row of
     the frame (detections and tracklet histories alike): mirror x -> -x,
     theta -> pi - theta (p = 0.5), rotation about the camera y axis by
@@ -215,7 +234,7 @@ def augment(t: T, gen: torch.Generator, p: float) -> T:
         return t
     mirror = float(u[1]) < 0.5
     a = (2 * float(u[2]) - 1) * math.radians(10.0)
-    sx, sz = (2 * float(u[3]) - 1) * 4.0, (2 * float(u[4]) - 1) * 4.0
+    sx, sz = (2 * float(u[3]) - 1) * shift, (2 * float(u[4]) - 1) * shift
     ca, sa = math.cos(a), math.sin(a)
 
     def move(b3: torch.Tensor) -> torch.Tensor:
@@ -282,7 +301,7 @@ def batch_forward(model: M.AutoSelectMOT, batch: List[T], gate: float, det_keep:
     if hasattr(heads, "frame"):
         taus = []
         for k in range(len(batch)):
-            allf = torch.cat([ft[ot[k]:ot[k + 1]], fd[od[k]:od[k + 1]]])
+            allf = fd[od[k]:od[k + 1]] if batch[k].blind else torch.cat([ft[ot[k]:ot[k + 1]], fd[od[k]:od[k + 1]]])
             g = allf.max(0).values if allf.shape[0] else torch.zeros(ft.shape[1])
             taus.append(model.select.frame(g.unsqueeze(0)).reshape(1))
         out["tau"] = torch.cat(taus)
@@ -290,7 +309,7 @@ def batch_forward(model: M.AutoSelectMOT, batch: List[T], gate: float, det_keep:
         gs = []
         for k in range(len(batch)):
             f_d = fd[od[k]:od[k + 1]]
-            tmax = ft[ot[k]:ot[k + 1]].max(0).values if ot[k + 1] > ot[k] else None
+            tmax = ft[ot[k]:ot[k + 1]].max(0).values if ot[k + 1] > ot[k] and not batch[k].blind else None
             if model.cfg.instance_concat:
                 second = tmax if tmax is not None else torch.zeros(ft.shape[1])
                 f_d = torch.cat([f_d, second.unsqueeze(0).expand(f_d.shape[0], -1)], 1)
@@ -447,7 +466,7 @@ def train(cls: str, heads: List[str], seed: int, epochs: int, args, tr: Dict, lo
     returns the model at the epoch with the lowest inner validation loss."""
     torch.manual_seed(seed)
     np.random.seed(seed)
-    frames = D.load(cls, args.fit.split(","), tr["history"], TRAIN_MAX_AGE)
+    frames = D.load(cls, args.fit.split(","), tr["history"], TRAIN_MAX_AGE, bool(args.fp_tracklets))
     frames = [f for f in frames if len(f.det3) + len(f.trk_len) > 0]
     fit, val = D.inner_split(frames, tr["history"])
     if args.max_frames:
@@ -469,7 +488,9 @@ def train(cls: str, heads: List[str], seed: int, epochs: int, args, tr: Dict, lo
         perm = torch.randperm(len(data), generator=gen).tolist()
         agg: Dict[str, float] = {}
         for batch in batches(data, perm, args.batch):
-            batch = [truncate(augment(t, gen, args.augment), gen, args.truncate) for t in batch]
+            batch = [blind(truncate(augment(t, gen, args.augment, args.shift), gen, args.truncate), gen,
+                           args.sel_blind)
+                     for t in batch]
             loss, terms = batch_loss(model, batch, TRAIN_GATE_M)
             opt.zero_grad()
             loss.backward()
@@ -530,9 +551,14 @@ def main():
     ap.add_argument("--edge", type=int, default=32)
     ap.add_argument("--layers", type=int, default=3)
     ap.add_argument("--augment", type=float, default=0.8, help="probability of the rigid BEV transform of a frame")
+    ap.add_argument("--shift", type=float, default=4.0, help="half-range of the augmentation's x / z shift, metres")
     ap.add_argument("--geo", type=int, default=1, help="geometric edge features g_ij (contract v2)")
     ap.add_argument("--instance-concat", type=int, default=0,
                     help="instance head input [f_j ; max_i f_i] (2D) instead of max(f_j, max_i f_i)")
+    ap.add_argument("--fp-tracklets", type=int, default=0,
+                    help="every FP detection of the previous frame is also a length-1 tracklet matching nothing")
+    ap.add_argument("--sel-blind", type=float, default=0.0,
+                    help="probability that a training frame's selection heads see no tracklet")
     ap.add_argument("--max-frames", type=int, default=0, help="debug: train on the first K frames only")
     ap.add_argument("--meta", action="append", default=[], help="key=value overriding a tracker setting")
     ap.add_argument("--out-dir", help="writes <class>_{frame,instance,none}.safetensors here")

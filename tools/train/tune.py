@@ -79,9 +79,10 @@ def head_lines(src: str, dst: str, count: int, sep):
                 g.write(line)
 
 
-def validation_view(cls: str, seqs: List[str], root: str) -> str:
-    """The inner validation part as a data directory; returns its seqmap."""
-    counts = {s: D.inner_val_count(s) for s in seqs}
+def validation_view(cls: str, seqs: List[str], root: str, whole: bool = False) -> str:
+    """The inner validation part as a data directory (``whole``: the whole
+    sequences, for a model trained without them); returns its seqmap."""
+    counts = {s: (D.seq_lengths()[s] if whole else D.inner_val_count(s)) for s in seqs}
     det_dir = os.path.join(root, "detections", "pointrcnn", cls)
     os.makedirs(det_dir)
     os.makedirs(os.path.join(root, "labels"))
@@ -145,6 +146,9 @@ def main():
     ap.add_argument("--grid", action="append", default=[])
     ap.add_argument("--seqs", default=",".join(D.FIT), help="training sequences whose inner validation part is used")
     ap.add_argument("--holdout", default=",".join(D.HELDOUT), help="sequences tuning must never see")
+    ap.add_argument("--whole", action="store_true",
+                    help="validate on the whole --seqs sequences (leave-sequences-out: the model must not have "
+                         "been trained on them)")
     ap.add_argument("--set", action="append", default=[], help="with --write: key=value")
     ap.add_argument("--kalman", action="store_true", help="also print the Kalman baseline's row")
     ap.add_argument("--write", default=None, help="rewrite the file's metadata (--set) to this path and exit")
@@ -172,7 +176,7 @@ def main():
     rows = []
     with tempfile.TemporaryDirectory() as td:
         root = os.path.join(td, "data")
-        seqmap = validation_view(md0["class"], seqs, root)
+        seqmap = validation_view(md0["class"], seqs, root, args.whole)
         if args.kalman:
             print(row(md0["class"], "kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"))))
         for n, combo in enumerate(itertools.product(*vals)):
