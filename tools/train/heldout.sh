@@ -5,7 +5,7 @@
 #     sh tools/train/heldout.sh Car weights /tmp/heldout [weights/heldout.seqmap]
 # Writes OUT/<tracker>/ (KITTI results), OUT/<tracker>.json (metrics at
 # 3D IoU 0.25, 0.5, 0.7) and prints the evaluator's tables. AUTOSELECT_BIN
-# overrides the engine binary.
+# overrides the engine binary; EVAL_ARGS adds eval flags (e.g. --stable-means).
 set -e
 C=${1:?class}
 W=${2:?weights directory}
@@ -20,5 +20,5 @@ for m in frame instance none; do
 done
 for r in kalman frame instance none; do
     echo "== $r"
-    $B eval --class "$c" --seqmap "$S" --iou 0.25,0.5,0.7 --json "$O/$r.json" "$O/$r"
+    $B eval --class "$c" --seqmap "$S" --iou 0.25,0.5,0.7 --json "$O/$r.json" $EVAL_ARGS "$O/$r"
 done

@@ -467,6 +467,9 @@ def train(cls: str, heads: List[str], seed: int, epochs: int, args, tr: Dict, lo
     torch.manual_seed(seed)
     np.random.seed(seed)
     frames = D.load(cls, args.fit.split(","), tr["history"], TRAIN_MAX_AGE, bool(args.fp_tracklets))
+    for other in [c for c in args.pool.split(",") if c and c != cls]:
+        # pooled training: another class's frames (its own detections, labels and tracklets) as well
+        frames = frames + D.load(other, args.fit.split(","), tr["history"], TRAIN_MAX_AGE, bool(args.fp_tracklets))
     frames = [f for f in frames if len(f.det3) + len(f.trk_len) > 0]
     fit, val = D.inner_split(frames, tr["history"])
     if args.max_frames:
@@ -559,6 +562,7 @@ def main():
                     help="every FP detection of the previous frame is also a length-1 tracklet matching nothing")
     ap.add_argument("--sel-blind", type=float, default=0.0,
                     help="probability that a training frame's selection heads see no tracklet")
+    ap.add_argument("--pool", default="", help="comma-separated other classes whose frames are trained on too")
     ap.add_argument("--max-frames", type=int, default=0, help="debug: train on the first K frames only")
     ap.add_argument("--meta", action="append", default=[], help="key=value overriding a tracker setting")
     ap.add_argument("--out-dir", help="writes <class>_{frame,instance,none}.safetensors here")

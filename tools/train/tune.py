@@ -97,6 +97,9 @@ def validation_view(cls: str, seqs: List[str], root: str, whole: bool = False) -
     return seqmap
 
 
+EVAL_FLAGS: List[str] = []   # extra `autoselect eval` flags (tune.py --stable-means)
+
+
 def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str) -> Dict:
     """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON,
     and for a learned tracker under "selection" the paper's selection measure of the run
@@ -109,7 +112,7 @@ def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, o
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     js = out + ".json"
     subprocess.run([ENGINE, "eval", "--class", cls.lower(), "--seqmap", seqmap, "--labels",
-                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, out],
+                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, *EVAL_FLAGS, out],
                    check=True, stdout=subprocess.DEVNULL)
     with open(js) as f:
         (per_iou,) = json.load(f).values()
@@ -149,6 +152,9 @@ def main():
     ap.add_argument("--whole", action="store_true",
                     help="validate on the whole --seqs sequences (leave-sequences-out: the model must not have "
                          "been trained on them)")
+    ap.add_argument("--stable-means", action="store_true",
+                    help="score with `eval --stable-means` (no ulp drift of a track's mean between passes: with a "
+                         "few long tracks the replicated drift decides whole blocks of recall levels)")
     ap.add_argument("--set", action="append", default=[], help="with --write: key=value")
     ap.add_argument("--kalman", action="store_true", help="also print the Kalman baseline's row")
     ap.add_argument("--write", default=None, help="rewrite the file's metadata (--set) to this path and exit")
@@ -165,6 +171,8 @@ def main():
         rewrite(sd, md, args.write)
         print("wrote", args.write, md)
         return
+    if args.stable_means:
+        EVAL_FLAGS.append("--stable-means")
     seqs = args.seqs.split(",")
     if set(seqs) & set(args.holdout.split(",")):
         sys.exit("tuning must not use the hold-out sequences")
