@@ -94,6 +94,14 @@ TUNED = {
     ("Car", "frame"): dict(tau_offset=0.5),          # tau' = tau + offset (bias of select.frame.4)
     ("Car", "instance"): dict(lambda_threshold=0.05, report_score="lambda"),
     ("Car", "none"): dict(score_threshold=1.0),
+    # Pedestrian / Cyclist: trained with --sel-blind 0.5 --pool <the other class>; chosen on whole
+    # training sequences left out of a validation model (weights/README.md, "Pedestrian and Cyclist")
+    ("Pedestrian", "frame"): dict(tau_offset=-2.0, min_hits=3),
+    ("Pedestrian", "instance"): dict(lambda_threshold=0.02, report_score="lambda", min_hits=1),
+    ("Pedestrian", "none"): dict(score_threshold=1.0, min_hits=2),
+    ("Cyclist", "frame"): dict(tau_offset=-1.0, min_hits=1),
+    ("Cyclist", "instance"): dict(lambda_threshold=0.003, report_score="detection", min_hits=1),
+    ("Cyclist", "none"): dict(score_threshold=1.0, min_hits=2),
 }
 
 
