@@ -47,6 +47,13 @@ Losses (all weights 1, summed):
 
 The GNN sees every detection of the frame, which is exactly what the tracker
 does with ``selection_gates = "births"``.
+
+Options for the small classes (defaults off, so the Car runs are unchanged):
+``--sel-blind P`` hides the tracklets from the selection heads of a training
+frame with probability P (training tracklets exist only for ground-truth
+objects, a shortcut the heads otherwise learn); ``--pool C1,C2`` trains on
+the frames of other classes too; ``--fp-tracklets 1`` adds length-1 FP
+tracklets; ``--shift`` sets the augmentation's x / z shift.
 """
 from __future__ import annotations
 
