@@ -79,9 +79,10 @@ def head_lines(src: str, dst: str, count: int, sep):
                 g.write(line)
 
 
-def validation_view(cls: str, seqs: List[str], root: str) -> str:
-    """The inner validation part as a data directory; returns its seqmap."""
-    counts = {s: D.inner_val_count(s) for s in seqs}
+def validation_view(cls: str, seqs: List[str], root: str, whole: bool = False) -> str:
+    """The inner validation part as a data directory (``whole``: the whole
+    sequences, for a model trained without them); returns its seqmap."""
+    counts = {s: (D.seq_lengths()[s] if whole else D.inner_val_count(s)) for s in seqs}
     det_dir = os.path.join(root, "detections", "pointrcnn", cls)
     os.makedirs(det_dir)
     os.makedirs(os.path.join(root, "labels"))
@@ -96,6 +97,9 @@ def validation_view(cls: str, seqs: List[str], root: str) -> str:
     return seqmap
 
 
+EVAL_FLAGS: List[str] = []   # extra `autoselect eval` flags (tune.py --stable-means)
+
+
 def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str) -> Dict:
     """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON,
     and for a learned tracker under "selection" the paper's selection measure of the run
@@ -108,7 +112,7 @@ def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, o
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     js = out + ".json"
     subprocess.run([ENGINE, "eval", "--class", cls.lower(), "--seqmap", seqmap, "--labels",
-                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, out],
+                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, *EVAL_FLAGS, out],
                    check=True, stdout=subprocess.DEVNULL)
     with open(js) as f:
         (per_iou,) = json.load(f).values()
@@ -145,6 +149,12 @@ def main():
     ap.add_argument("--grid", action="append", default=[])
     ap.add_argument("--seqs", default=",".join(D.FIT), help="training sequences whose inner validation part is used")
     ap.add_argument("--holdout", default=",".join(D.HELDOUT), help="sequences tuning must never see")
+    ap.add_argument("--whole", action="store_true",
+                    help="validate on the whole --seqs sequences (leave-sequences-out: the model must not have "
+                         "been trained on them)")
+    ap.add_argument("--stable-means", action="store_true",
+                    help="score with `eval --stable-means` (no ulp drift of a track's mean between passes: with a "
+                         "few long tracks the replicated drift decides whole blocks of recall levels)")
     ap.add_argument("--set", action="append", default=[], help="with --write: key=value")
     ap.add_argument("--kalman", action="store_true", help="also print the Kalman baseline's row")
     ap.add_argument("--write", default=None, help="rewrite the file's metadata (--set) to this path and exit")
@@ -161,6 +171,8 @@ def main():
         rewrite(sd, md, args.write)
         print("wrote", args.write, md)
         return
+    if args.stable_means:
+        EVAL_FLAGS.append("--stable-means")
     seqs = args.seqs.split(",")
     if set(seqs) & set(args.holdout.split(",")):
         sys.exit("tuning must not use the hold-out sequences")
@@ -172,7 +184,7 @@ def main():
     rows = []
     with tempfile.TemporaryDirectory() as td:
         root = os.path.join(td, "data")
-        seqmap = validation_view(md0["class"], seqs, root)
+        seqmap = validation_view(md0["class"], seqs, root, args.whole)
         if args.kalman:
             print(row(md0["class"], "kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"))))
         for n, combo in enumerate(itertools.product(*vals)):
