@@ -11,7 +11,9 @@ cd "$(dirname "$0")/.."
 weights=${1:-weights/car_frame.safetensors}
 
 command -v valgrind >/dev/null || { sudo apt-get install -y valgrind || apt-get install -y valgrind; }
-command -v cbindgen >/dev/null || cargo install cbindgen --locked
+# A debug build of cbindgen: it compiles in well under half the time of the
+# release one and still reads the crate in about a second.
+command -v cbindgen >/dev/null || cargo install cbindgen --locked --debug
 
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
