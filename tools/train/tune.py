@@ -97,10 +97,8 @@ def validation_view(cls: str, seqs: List[str], root: str, whole: bool = False) -
     return seqmap
 
 
-EVAL_FLAGS: List[str] = []   # extra `autoselect eval` flags (tune.py --stable-means)
-
-
-def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str) -> Dict:
+def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str,
+               eval_flags: List[str]) -> Dict:
     """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON,
     and for a learned tracker under "selection" the paper's selection measure of the run
     (`autoselect selection-report` on its `--dump-selection`)."""
@@ -112,7 +110,7 @@ def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, o
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     js = out + ".json"
     subprocess.run([ENGINE, "eval", "--class", cls.lower(), "--seqmap", seqmap, "--labels",
-                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, *EVAL_FLAGS, out],
+                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, *eval_flags, out],
                    check=True, stdout=subprocess.DEVNULL)
     with open(js) as f:
         (per_iou,) = json.load(f).values()
@@ -171,8 +169,7 @@ def main():
         rewrite(sd, md, args.write)
         print("wrote", args.write, md)
         return
-    if args.stable_means:
-        EVAL_FLAGS.append("--stable-means")
+    eval_flags = ["--stable-means"] if args.stable_means else []
     seqs = args.seqs.split(",")
     if set(seqs) & set(args.holdout.split(",")):
         sys.exit("tuning must not use the hold-out sequences")
@@ -186,7 +183,8 @@ def main():
         root = os.path.join(td, "data")
         seqmap = validation_view(md0["class"], seqs, root, args.whole)
         if args.kalman:
-            print(row(md0["class"], "kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"))))
+            print(row(md0["class"], "kalman", run_engine(md0["class"], None, {}, root, seqmap, os.path.join(td, "kalman"),
+                                                         eval_flags)))
         for n, combo in enumerate(itertools.product(*vals)):
             setting = dict(zip(keys, combo))
             cli = {k: v for k, v in setting.items() if k in CLI_KEYS}
@@ -195,7 +193,7 @@ def main():
             if in_file:
                 weights = os.path.join(td, f"w{n}.safetensors")
                 rewrite(sd, {**md0, **in_file}, weights)
-            r = run_engine(md0["class"], weights, cli, root, seqmap, os.path.join(td, f"out{n}"))
+            r = run_engine(md0["class"], weights, cli, root, seqmap, os.path.join(td, f"out{n}"), eval_flags)
             line = row(md0["class"], " ".join(f"{k}={v}" for k, v in setting.items()), r)
             print(line, flush=True)
             rows.append((score(md0["class"], r), line))

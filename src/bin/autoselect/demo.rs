@@ -16,12 +16,14 @@ use autoselect::session::{Session, Weights};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::common::{CliError, DataLayout};
-use autoselect::kitti::runner::{track_sequence, SequenceInput, TrackerKind, TrackerOptions};
+use autoselect::kitti::runner::{
+    default_weights, track_sequence, SequenceInput, TrackerKind, TrackerOptions,
+};
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
     /// Weights of the AutoSelect tracker (the default model of `track`).
-    #[arg(long, default_value = "weights/car_instance.safetensors")]
+    #[arg(long, default_value_os_t = default_weights(ObjectClass::Car))]
     pub weights: PathBuf,
     /// Weights of the same tracker without selection (skipped when absent).
     #[arg(long, default_value = "weights/car_none.safetensors")]
