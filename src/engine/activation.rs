@@ -23,7 +23,7 @@
 //! NaN propagates. The contract's tolerance is 1e-4 absolute + 1e-3
 //! relative, about 8,000 ulp at 1.0.
 
-use faer::traits::pulp::Arch;
+use faer::traits::pulp::{Arch, Simd, WithSimd};
 
 /// `ln 2` split so that `n * LN2_HI` is exact for `|n| < 2^15`
 /// (Cody and Waite's range reduction).
@@ -135,8 +135,23 @@ pub fn tanh(x: f32) -> f32 {
 /// much as a few dozen activations. `work` should be an
 /// `#[inline(always)]` closure.
 #[inline(always)]
-pub fn vectorized<R>(work: impl FnOnce() -> R) -> R {
-    Arch::new().dispatch(work)
+pub fn vectorized<R>(work: impl FnMut() -> R) -> R {
+    Arch::new().dispatch(Vectorized(work))
+}
+
+/// Calls its closure through `FnMut`, whose body is the closure's own
+/// (`#[inline(always)]`) code. Handing `pulp` the closure itself calls it
+/// through `FnOnce`, a shim compiled without the target features that LLVM
+/// left out of line for large bodies: the work then ran as baseline SSE2.
+struct Vectorized<F>(F);
+
+impl<R, F: FnMut() -> R> WithSimd for Vectorized<F> {
+    type Output = R;
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(mut self, _: S) -> R {
+        (self.0)()
+    }
 }
 
 /// Applies `f` to every value of `x` in place, vectorised.

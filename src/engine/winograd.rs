@@ -6,19 +6,23 @@
 //! (direct: 36), F(4x4) 36 for 16 (direct: 144).
 //!
 //! Layouts (all channel-planar, `T` tiles over every image of a batch):
-//! filters `[n*n][c_out][c_in]`, transformed inputs `[c_in][n*n][T]`,
-//! products `[c_out][n*n][T]`; a channel's tiles run image by image, row
-//! by row. The transforms are fixed sequences of IEEE operations per tile
+//! filters `[n*n][c_out][c_in]`, zero-padded input planes per channel,
+//! transformed inputs `[c_in][n*n][T]`, products `[n*n][c_out][T]` (one
+//! whole-layer product per element, so the elements split over threads
+//! without changing a product's shape); a channel's tiles run image by
+//! image, row by row. The transforms are fixed sequences of IEEE operations per tile
 //! (Rust never fuses `a * b + c`), vectorised across tiles, so a value's
 //! bits do not depend on its tile's position in a vector, the batch or the
 //! instruction set.
 
 use faer::linalg::matmul::matmul;
-use faer::traits::pulp::Arch;
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// Tiles transformed together, one per vector lane.
-const LANES: usize = 16;
+use super::activation::vectorized;
+
+/// Tiles transformed together, one per vector lane: one AVX2 register per
+/// row of a tile (sixteen spilled more and measured 1.2-1.8x slower).
+const LANES: usize = 8;
 
 /// Which F(m x m, 3x3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,55 +32,62 @@ pub enum Variant {
 }
 
 /// The transform matrices of F(M x M, 3x3) with `N = M + 2`: input
-/// `B^T` (N x N), filter `G` (N x 3), output `A^T` (M x N).
-struct Scheme<const M: usize, const N: usize> {
-    bt: [[f32; N]; N],
-    g: [[f64; 3]; N],
-    at: [[f32; N]; M],
+/// `B^T` (N x N), filter `G` (N x 3), output `A^T` (M x N). Constants of a
+/// type rather than a value passed in, so that the transforms' zero terms
+/// and loops fold away at compile time: a scheme passed by reference kept
+/// a load, a test and a branch per coefficient (2-3x slower transforms).
+trait Scheme<const M: usize, const N: usize> {
+    const BT: [[f32; N]; N];
+    const G: [[f64; 3]; N];
+    const AT: [[f32; N]; M];
 }
 
 /// Interpolation points 0, 1, -1 and infinity.
-const F2: Scheme<2, 4> = Scheme {
-    bt: [
+struct F2;
+
+impl Scheme<2, 4> for F2 {
+    const BT: [[f32; 4]; 4] = [
         [1.0, 0.0, -1.0, 0.0],
         [0.0, 1.0, 1.0, 0.0],
         [0.0, -1.0, 1.0, 0.0],
         [0.0, 1.0, 0.0, -1.0],
-    ],
-    g: [
+    ];
+    const G: [[f64; 3]; 4] = [
         [1.0, 0.0, 0.0],
         [0.5, 0.5, 0.5],
         [0.5, -0.5, 0.5],
         [0.0, 0.0, 1.0],
-    ],
-    at: [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]],
-};
+    ];
+    const AT: [[f32; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+}
 
 /// Interpolation points 0, 1, -1, 2, -2 and infinity.
-const F4: Scheme<4, 6> = Scheme {
-    bt: [
+struct F4;
+
+impl Scheme<4, 6> for F4 {
+    const BT: [[f32; 6]; 6] = [
         [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
         [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
         [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
         [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
         [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
         [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
-    ],
-    g: [
+    ];
+    const G: [[f64; 3]; 6] = [
         [1.0 / 4.0, 0.0, 0.0],
         [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
         [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
         [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
         [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
         [0.0, 0.0, 1.0],
-    ],
-    at: [
+    ];
+    const AT: [[f32; 6]; 4] = [
         [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
         [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
         [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
         [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
-    ],
-};
+    ];
+}
 
 /// How the output maps of a batch are cut into tiles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -107,15 +118,76 @@ impl TileGrid {
         self.images * self.rows * self.cols
     }
 
-    /// Image, and top-left output position, of tile `t`.
-    fn origin(&self, t: usize) -> (usize, usize, usize) {
-        let per_image = self.rows * self.cols;
-        let (image, within) = (t / per_image, t % per_image);
-        (
-            image,
-            within / self.cols * self.tile,
-            within % self.cols * self.tile,
-        )
+    /// Height and width of one image's zero-padded plane, in which every
+    /// tile's `n x n` input window lies whole.
+    fn padded_side(&self) -> (usize, usize) {
+        (self.rows * self.tile + 2, self.cols * self.tile + 2)
+    }
+
+    /// Floats of one channel's padded planes (all images).
+    pub fn padded_len(&self) -> usize {
+        let (ph, pw) = self.padded_side();
+        self.images * ph * pw
+    }
+
+    /// Copies one channel's planes (`images` of `height x width`) into
+    /// zero-padded planes (one row and column of zeros above and left of
+    /// the image, as many as the tiles need below and right), so that the
+    /// input transform reads every window without a bounds test.
+    pub fn pad(&self, planes: &[f32], padded: &mut [f32]) {
+        let (h, w) = (self.height, self.width);
+        let (ph, pw) = self.padded_side();
+        debug_assert_eq!(padded.len(), self.padded_len());
+        for (image, out) in planes
+            .chunks_exact(h * w)
+            .zip(padded.chunks_exact_mut(ph * pw))
+        {
+            for (r, row) in out.chunks_exact_mut(pw).enumerate() {
+                match r.checked_sub(1).filter(|&y| y < h) {
+                    Some(y) => {
+                        row[0] = 0.0;
+                        row[1..=w].copy_from_slice(&image[y * w..(y + 1) * w]);
+                        row[w + 1..].fill(0.0);
+                    }
+                    None => row.fill(0.0),
+                }
+            }
+        }
+    }
+
+    /// Tile by tile (image by image, row by row): where its input window
+    /// starts in the padded planes.
+    fn windows(self) -> impl Iterator<Item = usize> {
+        let (ph, pw) = self.padded_side();
+        self.cells()
+            .map(move |(image, top, left)| image * ph * pw + top * pw + left)
+    }
+
+    /// Tile by tile: where its output starts in the planes, and how many
+    /// of its rows and columns lie inside the map.
+    fn outputs(self) -> impl Iterator<Item = (usize, usize, usize)> {
+        let (h, w, m) = (self.height, self.width, self.tile);
+        self.cells().map(move |(image, top, left)| {
+            (
+                image * h * w + top * w + left,
+                m.min(h - top),
+                m.min(w - left),
+            )
+        })
+    }
+
+    /// Image and top-left output position of every tile, in order.
+    fn cells(self) -> impl Iterator<Item = (usize, usize, usize)> {
+        let TileGrid {
+            images,
+            rows,
+            cols,
+            tile,
+            ..
+        } = self;
+        (0..images).flat_map(move |image| {
+            (0..rows).flat_map(move |r| (0..cols).map(move |c| (image, r * tile, c * tile)))
+        })
     }
 }
 
@@ -137,39 +209,53 @@ impl Variant {
     /// `[n*n][c_out][c_in]` (in f64, rounded once).
     pub fn filters(self, weight: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
         match self {
-            Variant::F2x2 => transform_filters(&F2, weight, c_out, c_in),
-            Variant::F4x4 => transform_filters(&F4, weight, c_out, c_in),
+            Variant::F2x2 => transform_filters::<2, 4, F2>(weight, c_out, c_in),
+            Variant::F4x4 => transform_filters::<4, 6, F4>(weight, c_out, c_in),
         }
     }
 
-    /// Transforms one input channel, `grid.images` planes of
-    /// `height x width` values with the zero padding of 1, into its
-    /// `[n*n][T]` tiles.
-    pub fn input_channel(self, planes: &[f32], grid: TileGrid, tiles: &mut [f32]) {
+    /// Transforms one input channel, `grid.images` planes zero-padded by
+    /// [`TileGrid::pad`], into its `[n*n][T]` tiles.
+    pub fn input_channel(self, padded: &[f32], grid: TileGrid, tiles: &mut [f32]) {
         match self {
-            Variant::F2x2 => transform_input(&F2, planes, grid, tiles),
-            Variant::F4x4 => transform_input(&F4, planes, grid, tiles),
+            Variant::F2x2 => transform_input::<2, 4, F2>(padded, grid, tiles),
+            Variant::F4x4 => transform_input::<4, 6, F4>(padded, grid, tiles),
         }
     }
 
-    /// Turns one output channel's `[n*n][T]` products into its planes,
-    /// adding `bias`.
-    pub fn output_channel(self, products: &[f32], bias: f32, grid: TileGrid, planes: &mut [f32]) {
+    /// Turns output channel `channel`'s products (its `[T]` row of every
+    /// element's `[c_out][T]` block) into its planes, adding `bias`.
+    pub fn output_channel(
+        self,
+        products: &[f32],
+        (channel, c_out): (usize, usize),
+        bias: f32,
+        grid: TileGrid,
+        planes: &mut [f32],
+    ) {
+        let own = Products {
+            values: products,
+            channel,
+            c_out,
+            tiles: grid.tiles(),
+        };
         match self {
-            Variant::F2x2 => transform_output(&F2, products, bias, grid, planes),
-            Variant::F4x4 => transform_output(&F4, products, bias, grid, planes),
+            Variant::F2x2 => transform_output::<2, 4, F2>(own, bias, grid, planes),
+            Variant::F4x4 => transform_output::<4, 6, F4>(own, bias, grid, planes),
         }
     }
 
-    /// The element-wise stage for output channels `first..first + count`:
-    /// for every tile element `e`, one sequential product
-    /// `products[c][e][t] = sum_k filters[e][c][k] * tiles[k][e][t]`.
-    pub fn products(
+    /// The element-wise stage for tile element `element`: one sequential
+    /// product `products[c][t] = sum_k filters[element][c][k] *
+    /// tiles[k][element][t]` into that element's `[c_out][T]` block. Its
+    /// shape is the whole layer's, so its bits never depend on how the
+    /// elements are spread over threads.
+    pub fn element_products(
         self,
         filters: &[f32],
         (c_out, c_in): (usize, usize),
         tiles: &[f32],
-        first: usize,
+        element: usize,
         products: &mut [f32],
     ) {
         let elements = self.elements();
@@ -177,30 +263,42 @@ impl Variant {
         if t == 0 || products.is_empty() {
             return;
         }
-        let count = products.len() / (elements * t);
-        debug_assert_eq!(products.len(), count * elements * t);
-        let stride = elements * t;
-        for e in 0..elements {
-            let w = &filters[(e * c_out + first) * c_in..(e * c_out + first + count) * c_in];
-            matmul(
-                MatMut::from_column_major_slice_with_stride_mut(
-                    &mut products[e * t..],
-                    t,
-                    count,
-                    stride,
-                ),
-                Accum::Replace,
-                MatRef::from_column_major_slice_with_stride(&tiles[e * t..], t, c_in, stride),
-                MatRef::from_column_major_slice(w, c_in, count),
-                1.0f32,
-                Par::Seq,
-            );
-        }
+        debug_assert_eq!(products.len(), c_out * t);
+        let w = &filters[element * c_out * c_in..(element + 1) * c_out * c_in];
+        matmul(
+            MatMut::from_column_major_slice_mut(products, t, c_out),
+            Accum::Replace,
+            MatRef::from_column_major_slice_with_stride(
+                &tiles[element * t..],
+                t,
+                c_in,
+                elements * t,
+            ),
+            MatRef::from_column_major_slice(w, c_in, c_out),
+            1.0f32,
+            Par::Seq,
+        );
     }
 }
 
-fn transform_filters<const M: usize, const N: usize>(
-    s: &Scheme<M, N>,
+/// One output channel's view of the products `[n*n][c_out][T]`.
+#[derive(Clone, Copy)]
+struct Products<'a> {
+    values: &'a [f32],
+    channel: usize,
+    c_out: usize,
+    tiles: usize,
+}
+
+impl Products<'_> {
+    /// Element `element` of tiles `start..start + lanes`.
+    fn lanes(&self, element: usize, start: usize, lanes: usize) -> &[f32] {
+        let row = (element * self.c_out + self.channel) * self.tiles;
+        &self.values[row + start..row + start + lanes]
+    }
+}
+
+fn transform_filters<const M: usize, const N: usize, S: Scheme<M, N>>(
     weight: &[f32],
     c_out: usize,
     c_in: usize,
@@ -209,7 +307,7 @@ fn transform_filters<const M: usize, const N: usize>(
     for (pair, g) in weight.chunks_exact(9).enumerate() {
         // G g G^T
         let mut left = [[0.0f64; 3]; N];
-        for (row, gi) in left.iter_mut().zip(&s.g) {
+        for (row, gi) in left.iter_mut().zip(&S::G) {
             for (j, v) in row.iter_mut().enumerate() {
                 *v = gi[0] * f64::from(g[j])
                     + gi[1] * f64::from(g[3 + j])
@@ -217,7 +315,7 @@ fn transform_filters<const M: usize, const N: usize>(
             }
         }
         for (i, li) in left.iter().enumerate() {
-            for (j, gj) in s.g.iter().enumerate() {
+            for (j, gj) in S::G.iter().enumerate() {
                 let u = li[0] * gj[0] + li[1] * gj[1] + li[2] * gj[2];
                 out[(i * N + j) * c_out * c_in + pair] = u as f32;
             }
@@ -227,8 +325,8 @@ fn transform_filters<const M: usize, const N: usize>(
 }
 
 /// `out[i] = sum_k coefficients[i][k] * x[k]` over lanes of tiles, skipping
-/// the zero coefficients (the matrices are constants, so the compiler drops
-/// those terms).
+/// the zero coefficients (the matrices are a [`Scheme`]'s constants, so the
+/// compiler drops those terms).
 #[inline(always)]
 fn combine<const R: usize, const N: usize>(
     coefficients: &[[f32; N]; R],
@@ -284,38 +382,31 @@ fn copy_lanes(source: &[f32], out: &mut [f32]) {
     }
 }
 
-fn transform_input<const M: usize, const N: usize>(
-    s: &Scheme<M, N>,
-    planes: &[f32],
+fn transform_input<const M: usize, const N: usize, S: Scheme<M, N>>(
+    padded: &[f32],
     grid: TileGrid,
     tiles: &mut [f32],
 ) {
-    let (h, w) = (grid.height, grid.width);
+    let pw = grid.padded_side().1;
     let total = grid.tiles();
     debug_assert_eq!(tiles.len(), N * N * total);
-    Arch::new().dispatch(
+    debug_assert_eq!(padded.len(), grid.padded_len());
+    vectorized(
         #[inline(always)]
         || {
+            let mut windows = grid.windows();
             for start in (0..total).step_by(LANES) {
                 let lanes = LANES.min(total - start);
                 let mut d = [[[0.0f32; LANES]; N]; N];
-                for lane in 0..lanes {
-                    let (image, top, left) = grid.origin(start + lane);
-                    let plane = &planes[image * h * w..(image + 1) * h * w];
+                for (lane, origin) in (0..lanes).zip(&mut windows) {
                     for (r, row) in d.iter_mut().enumerate() {
-                        let y = (top + r).wrapping_sub(1);
-                        if y >= h {
-                            continue;
-                        }
-                        for (c, v) in row.iter_mut().enumerate() {
-                            let x = (left + c).wrapping_sub(1);
-                            if x < w {
-                                v[lane] = plane[y * w + x];
-                            }
+                        let source = &padded[origin + r * pw..origin + r * pw + N];
+                        for (v, &x) in row.iter_mut().zip(source) {
+                            v[lane] = x;
                         }
                     }
                 }
-                let v = sandwich(&s.bt, &d);
+                let v = sandwich(&S::BT, &d);
                 for (e, values) in v.iter().flatten().enumerate() {
                     let out = &mut tiles[e * total + start..e * total + start + lanes];
                     copy_lanes(&values[..lanes], out);
@@ -325,33 +416,31 @@ fn transform_input<const M: usize, const N: usize>(
     );
 }
 
-fn transform_output<const M: usize, const N: usize>(
-    s: &Scheme<M, N>,
-    products: &[f32],
+fn transform_output<const M: usize, const N: usize, S: Scheme<M, N>>(
+    products: Products,
     bias: f32,
     grid: TileGrid,
     planes: &mut [f32],
 ) {
-    let (h, w) = (grid.height, grid.width);
     let total = grid.tiles();
-    debug_assert_eq!(products.len(), N * N * total);
-    Arch::new().dispatch(
+    let w = grid.width;
+    debug_assert_eq!(products.tiles, total);
+    vectorized(
         #[inline(always)]
         || {
+            let mut outputs = grid.outputs();
             for start in (0..total).step_by(LANES) {
                 let lanes = LANES.min(total - start);
                 let mut p = [[[0.0f32; LANES]; N]; N];
                 for (e, values) in p.iter_mut().flatten().enumerate() {
-                    let source = &products[e * total + start..e * total + start + lanes];
-                    copy_lanes(source, &mut values[..lanes]);
+                    copy_lanes(products.lanes(e, start, lanes), &mut values[..lanes]);
                 }
-                let y = sandwich(&s.at, &p);
-                for lane in 0..lanes {
-                    let (image, top, left) = grid.origin(start + lane);
-                    let plane = &mut planes[image * h * w..(image + 1) * h * w];
-                    for (r, row) in y.iter().enumerate().take(h.saturating_sub(top)) {
-                        for (c, v) in row.iter().enumerate().take(w.saturating_sub(left)) {
-                            plane[(top + r) * w + left + c] = v[lane] + bias;
+                let y = sandwich(&S::AT, &p);
+                for (lane, (origin, rows, cols)) in (0..lanes).zip(&mut outputs) {
+                    for (r, row) in y.iter().enumerate().take(rows) {
+                        let out = &mut planes[origin + r * w..origin + r * w + cols];
+                        for (o, v) in out.iter_mut().zip(row) {
+                            *o = v[lane] + bias;
                         }
                     }
                 }
@@ -417,18 +506,18 @@ mod tests {
                 let t = grid.tiles();
                 let e = variant.elements();
                 let mut tiles = vec![f32::NAN; c_in * e * t];
+                let mut padded = vec![f32::NAN; grid.padded_len()];
                 for (plane, out) in x.chunks_exact(h * w).zip(tiles.chunks_exact_mut(e * t)) {
-                    variant.input_channel(plane, grid, out);
+                    grid.pad(plane, &mut padded);
+                    variant.input_channel(&padded, grid, out);
                 }
                 let mut products = vec![f32::NAN; c_out * e * t];
-                variant.products(&filters, (c_out, c_in), &tiles, 0, &mut products);
+                for (element, block) in products.chunks_exact_mut(c_out * t).enumerate() {
+                    variant.element_products(&filters, (c_out, c_in), &tiles, element, block);
+                }
                 let mut y = vec![f32::NAN; c_out * h * w];
-                for (o, (p, plane)) in products
-                    .chunks_exact(e * t)
-                    .zip(y.chunks_exact_mut(h * w))
-                    .enumerate()
-                {
-                    variant.output_channel(p, o as f32, grid, plane);
+                for (o, plane) in y.chunks_exact_mut(h * w).enumerate() {
+                    variant.output_channel(&products, (o, c_out), o as f32, grid, plane);
                 }
                 let expected = direct(&x, &weight, c_in, c_out, h, w);
                 for (k, (&got, &want)) in y.iter().zip(&expected).enumerate() {
@@ -457,13 +546,18 @@ mod tests {
             let batch = TileGrid::new(variant, 2, h, w);
             let (t, bt) = (single.tiles(), batch.tiles());
             assert_eq!(bt, 2 * t);
-            let mut together = vec![0.0; e * bt];
-            variant.input_channel(&images.concat(), batch, &mut together);
+            let transform = |planes: &[f32], grid: TileGrid| {
+                let mut padded = vec![f32::NAN; grid.padded_len()];
+                grid.pad(planes, &mut padded);
+                let mut tiles = vec![f32::NAN; e * grid.tiles()];
+                variant.input_channel(&padded, grid, &mut tiles);
+                tiles
+            };
+            let together = transform(&images.concat(), batch);
             let mut planes = vec![0.0; 2 * h * w];
-            variant.output_channel(&together, 0.25, batch, &mut planes);
+            variant.output_channel(&together, (0, 1), 0.25, batch, &mut planes);
             for (b, image) in images.iter().enumerate() {
-                let mut alone = vec![0.0; e * t];
-                variant.input_channel(image, single, &mut alone);
+                let alone = transform(image, single);
                 for k in 0..e {
                     assert_eq!(
                         together[k * bt + b * t..k * bt + (b + 1) * t],
@@ -472,7 +566,7 @@ mod tests {
                     );
                 }
                 let mut plane = vec![0.0; h * w];
-                variant.output_channel(&alone, 0.25, single, &mut plane);
+                variant.output_channel(&alone, (0, 1), 0.25, single, &mut plane);
                 assert_eq!(
                     planes[b * h * w..(b + 1) * h * w],
                     plane[..],

@@ -35,10 +35,11 @@ const WINOGRAD_MIN_TILES: usize = 16;
 /// 84 x 84 through ResNet-34, one crop at the widest and largest limits.
 const BATCH_FLOATS: usize = 1 << 23;
 
-/// Output channels per parallel task of a convolution's products. Fixed,
-/// so the products' shapes, and so their bits, do not depend on the
-/// thread count.
-const CHANNEL_CHUNK: usize = 16;
+/// Output channels per parallel task of an im2col convolution's product.
+/// Fixed, so the products' shapes, and so their bits, do not depend on the
+/// thread count. 32 rather than 16: the narrower products ran the stem
+/// and the strided convolutions about 1.7x slower.
+const CHANNEL_CHUNK: usize = 32;
 
 /// How a convolution computes.
 enum Method {
@@ -66,6 +67,8 @@ struct Conv {
 struct ConvScratch {
     /// im2col planes or Winograd input tiles.
     col: Vec<f32>,
+    /// Winograd's zero-padded input planes.
+    padded: Vec<f32>,
     /// Winograd products.
     products: Vec<f32>,
 }
@@ -207,28 +210,30 @@ impl Conv {
         let grid = TileGrid::new(WINOGRAD, planes.images, h, w);
         let per_channel = WINOGRAD.elements() * grid.tiles();
         let (c_in, c_out) = (self.channels, self.outputs());
+        let padded_len = grid.padded_len();
+        let padded = grow(&mut scratch.padded, c_in * padded_len);
         let tiles = grow(&mut scratch.col, c_in * per_channel);
         let products = grow(&mut scratch.products, c_out * per_channel);
-        let channel_planes = |c: usize| {
-            let start = c * planes.channel_stride;
-            &x[start..start + planes.images * h * w]
-        };
         debug_assert_eq!(planes, Planes::channel_major(planes.images, h * w));
+        let plane = planes.images * h * w;
+        parallel::for_each_chunk(padded, padded_len, padded_len, |c, out| {
+            grid.pad(&x[c * plane..(c + 1) * plane], out)
+        });
+        let padded = &*padded;
         // Transforms cost ~10 operations per value; products `c_in` per value.
         parallel::for_each_chunk(tiles, per_channel, 10 * per_channel, |c, out| {
-            WINOGRAD.input_channel(channel_planes(c), grid, out)
+            WINOGRAD.input_channel(&padded[c * padded_len..(c + 1) * padded_len], grid, out)
         });
-        let chunk = CHANNEL_CHUNK * per_channel;
+        let block = c_out * grid.tiles();
         let tiles = &*tiles;
-        parallel::for_each_chunk(products, chunk, chunk * c_in, |i, out| {
-            WINOGRAD.products(filters, (c_out, c_in), tiles, i * CHANNEL_CHUNK, out)
+        parallel::for_each_chunk(products, block, block * c_in, |element, out| {
+            WINOGRAD.element_products(filters, (c_out, c_in), tiles, element, out)
         });
         let bias = self.kernel.bias().unwrap_or_default();
-        let plane = planes.images * h * w;
         let products = &*products;
         parallel::for_each_chunk(y, plane, 10 * per_channel, |c, out| {
-            let own = &products[c * per_channel..(c + 1) * per_channel];
-            WINOGRAD.output_channel(own, bias.get(c).copied().unwrap_or(0.0), grid, out)
+            let bias = bias.get(c).copied().unwrap_or(0.0);
+            WINOGRAD.output_channel(products, (c, c_out), bias, grid, out)
         });
     }
 }
