@@ -54,20 +54,34 @@ pub fn planar_product(w: &[f32], b: Option<&[f32]>, x: &[f32], positions: usize,
         return;
     }
     let c_out = y.len() / positions;
+    planar_product_into(
+        w,
+        b,
+        x,
+        MatMut::from_column_major_slice_mut(y, positions, c_out),
+    );
+}
+
+/// [`planar_product`] into `y`, a `positions x c_out` column-major view
+/// (column `c` is output plane `c`, possibly a row block of longer planes).
+pub fn planar_product_into(w: &[f32], b: Option<&[f32]>, x: &[f32], mut y: MatMut<'_, f32>) {
+    let (positions, c_out) = (y.nrows(), y.ncols());
+    if positions == 0 || c_out == 0 {
+        return;
+    }
     let k = w.len() / c_out;
     debug_assert_eq!(x.len(), k * positions);
-    debug_assert_eq!(y.len(), c_out * positions);
     let accum = match b {
         Some(b) => {
-            for (plane, &bias) in y.chunks_exact_mut(positions).zip(b) {
-                plane.fill(bias);
+            for (c, &bias) in b.iter().enumerate().take(c_out) {
+                y.as_mut().col_mut(c).fill(bias);
             }
             Accum::Add
         }
         None => Accum::Replace,
     };
     matmul(
-        MatMut::from_column_major_slice_mut(y, positions, c_out),
+        y,
         accum,
         MatRef::from_column_major_slice(x, positions, k),
         MatRef::from_column_major_slice(w, k, c_out),

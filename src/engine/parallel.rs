@@ -3,6 +3,7 @@
 //! handoff at all). Either way every chunk is computed by the same code
 //! with its own fixed order of sums, so the choice never changes a bit.
 
+use faer::MatMut;
 use rayon::prelude::*;
 
 /// Multiply-adds below which a region runs inline: handing work to a parked
@@ -38,6 +39,76 @@ pub fn for_each_chunk<T: Send>(
     }
 }
 
+/// Runs `f(index, chunk, rows)` over the consecutive `chunk_len`-value
+/// chunks of `data`, each paired with the next `block_rows` rows of
+/// `matrix` (the last chunk and block may be shorter), split over the pool
+/// under the same rule as [`for_each_chunk`]. For work whose output is a
+/// row block of a column-major matrix rather than a contiguous slice.
+pub fn for_each_chunk_with_rows<T: Send>(
+    data: &mut [T],
+    chunk_len: usize,
+    matrix: MatMut<'_, f32>,
+    block_rows: usize,
+    work_per_chunk: usize,
+    f: impl Fn(usize, &mut [T], MatMut<'_, f32>) + Sync + Send,
+) {
+    if chunk_len == 0 || block_rows == 0 {
+        return;
+    }
+    let chunks = data.len().div_ceil(chunk_len);
+    debug_assert_eq!(chunks, matrix.nrows().div_ceil(block_rows));
+    let blocks = Blocks {
+        chunk_len,
+        block_rows,
+    };
+    if rayon::current_num_threads() > 1
+        && chunks > 1
+        && work_per_chunk.saturating_mul(chunks) >= INLINE_WORK
+    {
+        blocks.split(0, chunks, data, matrix, &f);
+    } else {
+        let mut rest = matrix;
+        for (i, chunk) in data.chunks_mut(chunk_len).enumerate() {
+            let rows = block_rows.min(rest.nrows());
+            let (block, tail) = rest.split_at_row_mut(rows);
+            rest = tail;
+            f(i, chunk, block);
+        }
+    }
+}
+
+/// The sizes of [`for_each_chunk_with_rows`]'s pairs.
+#[derive(Clone, Copy)]
+struct Blocks {
+    chunk_len: usize,
+    block_rows: usize,
+}
+
+impl Blocks {
+    /// Halves the pairs `first..first + count` until one is left, running
+    /// the halves with `rayon::join`.
+    fn split<T: Send>(
+        self,
+        first: usize,
+        count: usize,
+        data: &mut [T],
+        matrix: MatMut<'_, f32>,
+        f: &(impl Fn(usize, &mut [T], MatMut<'_, f32>) + Sync),
+    ) {
+        if count == 1 {
+            return f(first, data, matrix);
+        }
+        let half = count / 2;
+        let (low, high) = data.split_at_mut((half * self.chunk_len).min(data.len()));
+        let rows = (half * self.block_rows).min(matrix.nrows());
+        let (top, bottom) = matrix.split_at_row_mut(rows);
+        rayon::join(
+            || self.split(first, half, low, top, f),
+            || self.split(first + half, count - half, high, bottom, f),
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -57,6 +128,30 @@ mod tests {
                 })
             });
             assert_eq!(data, [1, 1, 1, 2, 2, 2, 3, 3, 3, 4], "work {work}");
+        }
+    }
+
+    /// Inline and split runs pair every chunk with its own row block.
+    #[test]
+    fn every_chunk_meets_its_row_block_inline_or_split() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        for work in [1, INLINE_WORK] {
+            let mut data = vec![0usize; 6];
+            let mut m = vec![0.0f32; 2 * 5];
+            pool.install(|| {
+                let matrix = MatMut::from_column_major_slice_mut(&mut m, 5, 2);
+                for_each_chunk_with_rows(&mut data, 2, matrix, 2, work, |i, chunk, mut rows| {
+                    chunk.iter_mut().for_each(|v| *v = i + 1);
+                    for c in 0..rows.ncols() {
+                        rows.as_mut().col_mut(c).fill((10 * c + i + 1) as f32);
+                    }
+                })
+            });
+            assert_eq!(data, [1, 1, 2, 2, 3, 3], "work {work}");
+            assert_eq!(m, [1.0, 1.0, 2.0, 2.0, 3.0, 11.0, 11.0, 12.0, 12.0, 13.0]);
         }
     }
 }

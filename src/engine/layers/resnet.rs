@@ -13,6 +13,7 @@ use crate::engine::parallel;
 use crate::engine::winograd::{TileGrid, Variant};
 use crate::error::{Error, Result};
 use crate::limits;
+use faer::MatMut;
 
 /// Input channels of the image crop (RGB).
 pub const IMAGE_CHANNELS: usize = 3;
@@ -40,6 +41,16 @@ const BATCH_FLOATS: usize = 1 << 23;
 /// thread count. 32 rather than 16: the narrower products ran the stem
 /// and the strided convolutions about 1.7x slower.
 const CHANNEL_CHUNK: usize = 32;
+
+/// Output channels below which an im2col convolution (the stem) runs image
+/// by image rather than in chunks of channels (fewer than four chunks):
+/// each product then covers every output channel at once (by chunks of 32
+/// channels the stem's product ran 1.5x slower) and its im2col planes stay
+/// in cache. A product per image also keeps a crop's bits independent of
+/// the crops it runs with: products of two images and of one differed in
+/// the last bits, and the tracker compares cached crop features bit for
+/// bit.
+const IMAGE_SPLIT_BELOW: usize = 4 * CHANNEL_CHUNK;
 
 /// How a convolution computes.
 enum Method {
@@ -166,33 +177,76 @@ impl Conv {
             }
             _ => {
                 let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
-                let input: &[f32] =
-                    if pointwise && planes == Planes::channel_major(planes.images, h * w) {
-                        x
-                    } else {
-                        let col = grow(&mut scratch.col, window.patch_len() * positions);
-                        let work = positions;
-                        parallel::for_each_chunk(col, positions, work, |index, plane| {
-                            kernels::im2col_plane(x, window, planes, (oh, ow), index, plane)
-                        });
-                        col
-                    };
-                let (weight, bias) = (self.kernel.weight(), self.kernel.bias());
-                let k = window.patch_len();
-                let chunk = CHANNEL_CHUNK * positions;
-                parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
-                    let channels = i * CHANNEL_CHUNK..i * CHANNEL_CHUNK + y.len() / positions;
-                    kernels::planar_product(
-                        &weight[channels.start * k..channels.end * k],
-                        bias.map(|b| &b[channels]),
-                        input,
-                        positions,
-                        y,
-                    )
-                });
+                if pointwise && planes == Planes::channel_major(planes.images, h * w) {
+                    self.product_by_channels(x, positions, y);
+                } else if self.outputs() < IMAGE_SPLIT_BELOW {
+                    self.im2col_by_images(x, planes, window, (oh, ow), &mut scratch.col, y);
+                } else {
+                    let col = grow(&mut scratch.col, window.patch_len() * positions);
+                    parallel::for_each_chunk(col, positions, positions, |index, plane| {
+                        kernels::im2col_plane(x, window, planes, (oh, ow), index, plane)
+                    });
+                    self.product_by_channels(col, positions, y);
+                }
             }
         }
         (oh, ow)
+    }
+
+    /// `y = weight * input + bias` over `positions` columns of im2col
+    /// planes (or input planes), in fixed chunks of output channels.
+    fn product_by_channels(&self, input: &[f32], positions: usize, y: &mut [f32]) {
+        let (weight, bias) = (self.kernel.weight(), self.kernel.bias());
+        let k = weight.len() / self.outputs();
+        let chunk = CHANNEL_CHUNK * positions;
+        parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
+            let channels = i * CHANNEL_CHUNK..i * CHANNEL_CHUNK + y.len() / positions;
+            kernels::planar_product(
+                &weight[channels.start * k..channels.end * k],
+                bias.map(|b| &b[channels]),
+                input,
+                positions,
+                y,
+            )
+        });
+    }
+
+    /// im2col and product image by image, each image's planes and product
+    /// one task writing its rows of every output plane.
+    fn im2col_by_images(
+        &self,
+        x: &[f32],
+        planes: Planes,
+        window: Window,
+        (oh, ow): (usize, usize),
+        col: &mut Vec<f32>,
+        y: &mut [f32],
+    ) {
+        let per_image = oh * ow;
+        let positions = planes.images * per_image;
+        let k = window.patch_len();
+        let col = grow(col, k * positions);
+        let (weight, bias) = (self.kernel.weight(), self.kernel.bias());
+        let matrix = MatMut::from_column_major_slice_mut(y, positions, self.outputs());
+        let work = per_image * k * self.outputs();
+        let one = Planes {
+            images: 1,
+            ..planes
+        };
+        parallel::for_each_chunk_with_rows(
+            col,
+            k * per_image,
+            matrix,
+            per_image,
+            work,
+            |image, col, rows| {
+                let x = &x[image * planes.image_stride..];
+                for (index, plane) in col.chunks_exact_mut(per_image).enumerate() {
+                    kernels::im2col_plane(x, window, one, (oh, ow), index, plane);
+                }
+                kernels::planar_product_into(weight, bias, col, rows);
+            },
+        );
     }
 
     /// The stride-1 3x3 convolution by Winograd: input tiles per input
@@ -440,7 +494,6 @@ impl ResNet {
         let mut hw = self.stem.forward(crops, input, (size, size), conv, t);
         let channels = self.stem.outputs();
         let stem_len = channels * count * hw.0 * hw.1;
-        kernels::relu(&mut t[..stem_len]);
         let pool = self.pool_window(channels, hw.0, hw.1);
         let (ph, pw) = pool
             .output()
@@ -448,16 +501,24 @@ impl ResNet {
         let pooled = grow(x, channels * count * ph * pw);
         let (plane, pooled_plane) = (hw.0 * hw.1, ph * pw);
         let stem_out = &t[..stem_len];
+        // ReLU after the pool, on a quarter of the values: max and ReLU
+        // commute, so the result is the same bit for bit.
         parallel::for_each_chunk(pooled, pooled_plane, plane * 9, |k, y| {
-            kernels::max_pool(&stem_out[k * plane..(k + 1) * plane], pool, ph, pw, y)
+            kernels::max_pool(&stem_out[k * plane..(k + 1) * plane], pool, ph, pw, y);
+            kernels::relu(y);
         });
         hw = (ph, pw);
         for block in self.stages.iter().flatten() {
             let planes = Planes::channel_major(count, hw.0 * hw.1);
             let input_len = block.conv1.channels * count * hw.0 * hw.1;
             let mid = block.conv1.forward(&x[..input_len], planes, hw, conv, t);
-            let mid_len = block.conv1.outputs() * count * mid.0 * mid.1;
-            kernels::relu(&mut t[..mid_len]);
+            let (mid_plane, mid_len) = (
+                count * mid.0 * mid.1,
+                block.conv1.outputs() * count * mid.0 * mid.1,
+            );
+            parallel::for_each_chunk(&mut t[..mid_len], mid_plane, mid_plane, |_, y| {
+                kernels::relu(y)
+            });
             let mid_planes = Planes::channel_major(count, mid.0 * mid.1);
             let out_hw = block.conv2.forward(&t[..mid_len], mid_planes, mid, conv, u);
             let out_len = block.conv2.outputs() * count * out_hw.0 * out_hw.1;
@@ -468,9 +529,13 @@ impl ResNet {
                 }
                 None => &x[..out_len],
             };
-            for (v, &skip) in u[..out_len].iter_mut().zip(identity) {
-                *v = (*v + skip).max(0.0);
-            }
+            let out_plane = count * out_hw.0 * out_hw.1;
+            parallel::for_each_chunk(&mut u[..out_len], out_plane, out_plane, |c, y| {
+                let skip = &identity[c * out_plane..(c + 1) * out_plane];
+                for (v, &skip) in y.iter_mut().zip(skip) {
+                    *v = (*v + skip).max(0.0);
+                }
+            });
             std::mem::swap(x, u);
             hw = out_hw;
         }
