@@ -113,13 +113,18 @@ impl Blocks {
 mod tests {
     use super::*;
 
+    /// A pool on which regions above the inline limit really split.
+    fn two_threads() -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap()
+    }
+
     /// Inline and split runs visit every chunk once with its own index.
     #[test]
     fn every_chunk_is_visited_once_inline_or_split() {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap();
+        let pool = two_threads();
         for work in [1, INLINE_WORK] {
             let mut data = vec![0usize; 10];
             pool.install(|| {
@@ -134,10 +139,7 @@ mod tests {
     /// Inline and split runs pair every chunk with its own row block.
     #[test]
     fn every_chunk_meets_its_row_block_inline_or_split() {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap();
+        let pool = two_threads();
         for work in [1, INLINE_WORK] {
             let mut data = vec![0usize; 6];
             let mut m = vec![0.0f32; 2 * 5];
