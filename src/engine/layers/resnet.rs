@@ -4,8 +4,9 @@
 //! Block counts and widths come from the tensor names and shapes, so
 //! ResNet-18, ResNet-34 and narrow variants all load. BatchNorm is folded
 //! in at load time. A batch of crops runs layer by layer: the stride-1 3x3
-//! convolutions by Winograd, the others by im2col + one GEMM, each split
-//! over the pool by output channels in fixed chunks.
+//! convolutions by Winograd (split over the pool by tile element), the
+//! others by im2col + GEMM (the stem image by image, the rest in fixed
+//! chunks of output channels).
 
 use super::{grow, Linear, Params};
 use crate::engine::kernels::{self, Planes, Window};
@@ -250,8 +251,8 @@ impl Conv {
     }
 
     /// The stride-1 3x3 convolution by Winograd: input tiles per input
-    /// channel, one product per tile element and chunk of output channels,
-    /// output tiles per output channel.
+    /// channel, one product per tile element, output tiles per output
+    /// channel.
     fn winograd(
         &self,
         filters: &[f32],
