@@ -11,10 +11,18 @@ use rayon::prelude::*;
 /// much scalar arithmetic.
 pub const INLINE_WORK: usize = 1 << 16;
 
+/// Whether a region of `chunks` chunks of `work_per_chunk` multiply-adds
+/// each goes to the pool: only when it has more than one thread, there is
+/// more than one chunk and the work reaches [`INLINE_WORK`].
+fn splits(chunks: usize, work_per_chunk: usize) -> bool {
+    rayon::current_num_threads() > 1
+        && chunks > 1
+        && work_per_chunk.saturating_mul(chunks) >= INLINE_WORK
+}
+
 /// Runs `f(index, chunk)` over the consecutive `chunk_len`-value chunks of
-/// `data`; in parallel only when the pool has more than one thread, there
-/// is more than one chunk and `work_per_chunk` (multiply-adds, roughly)
-/// times the chunk count reaches [`INLINE_WORK`].
+/// `data`, in parallel when [`splits`] says so (`work_per_chunk` in
+/// multiply-adds, roughly).
 pub fn for_each_chunk<T: Send>(
     data: &mut [T],
     chunk_len: usize,
@@ -25,10 +33,7 @@ pub fn for_each_chunk<T: Send>(
         return;
     }
     let chunks = data.len().div_ceil(chunk_len);
-    if rayon::current_num_threads() > 1
-        && chunks > 1
-        && work_per_chunk.saturating_mul(chunks) >= INLINE_WORK
-    {
+    if splits(chunks, work_per_chunk) {
         data.par_chunks_mut(chunk_len)
             .enumerate()
             .for_each(|(i, chunk)| f(i, chunk));
@@ -42,7 +47,7 @@ pub fn for_each_chunk<T: Send>(
 /// Runs `f(index, chunk, rows)` over the consecutive `chunk_len`-value
 /// chunks of `data`, each paired with the next `block_rows` rows of
 /// `matrix` (the last chunk and block may be shorter), split over the pool
-/// under the same rule as [`for_each_chunk`]. For work whose output is a
+/// when [`splits`] says so. For work whose output is a
 /// row block of a column-major matrix rather than a contiguous slice.
 pub fn for_each_chunk_with_rows<T: Send>(
     data: &mut [T],
@@ -61,10 +66,7 @@ pub fn for_each_chunk_with_rows<T: Send>(
         chunk_len,
         block_rows,
     };
-    if rayon::current_num_threads() > 1
-        && chunks > 1
-        && work_per_chunk.saturating_mul(chunks) >= INLINE_WORK
-    {
+    if splits(chunks, work_per_chunk) {
         blocks.split(0, chunks, data, matrix, &f);
     } else {
         let mut rest = matrix;

@@ -10,10 +10,10 @@
 //! transformed inputs `[c_in][n*n][T]`, products `[n*n][c_out][T]` (one
 //! whole-layer product per element, so the elements split over threads
 //! without changing a product's shape); a channel's tiles run image by
-//! image, row by row. The transforms are fixed sequences of IEEE operations per tile
-//! (Rust never fuses `a * b + c`), vectorised across tiles, so a value's
-//! bits do not depend on its tile's position in a vector, the batch or the
-//! instruction set.
+//! image, row by row. The transforms are fixed sequences of IEEE
+//! operations per tile (Rust never fuses `a * b + c`), vectorised across
+//! tiles, so a value's bits do not depend on its tile's position in a
+//! vector, the batch or the instruction set.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
