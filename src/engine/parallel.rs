@@ -21,7 +21,7 @@ fn splits(chunks: usize, work_per_chunk: usize) -> bool {
 }
 
 /// Runs `f(index, chunk)` over the consecutive `chunk_len`-value chunks of
-/// `data`, in parallel when [`splits`] says so (`work_per_chunk` in
+/// `data`, in parallel when `splits` says so (`work_per_chunk` in
 /// multiply-adds, roughly).
 pub fn for_each_chunk<T: Send>(
     data: &mut [T],
@@ -47,7 +47,7 @@ pub fn for_each_chunk<T: Send>(
 /// Runs `f(index, chunk, rows)` over the consecutive `chunk_len`-value
 /// chunks of `data`, each paired with the next `block_rows` rows of
 /// `matrix` (the last chunk and block may be shorter), split over the pool
-/// when [`splits`] says so. For work whose output is a
+/// when `splits` says so. For work whose output is a
 /// row block of a column-major matrix rather than a contiguous slice.
 pub fn for_each_chunk_with_rows<T: Send>(
     data: &mut [T],
