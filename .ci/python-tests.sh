@@ -24,9 +24,8 @@ cargo build --all-targets
 
 export PYO3_PYTHON="$PWD/$venv/bin/python" CARGO_TARGET_DIR="$PWD/target"
 cargo fmt --manifest-path python/Cargo.toml -- --check
-# The Python crate's clippy (`cargo clippy --manifest-path python/Cargo.toml
-# -- -D warnings`) is left to developers: it re-checks every dependency for
-# the crate's own feature set, minutes that would push CI past its budget.
+# Under .ci/run, clippy's wrapper (exported there) lints the Python crate
+# as the wheel builds.
 rm -rf target/wheels
 (cd python && "../$venv/bin/maturin" build --quiet --profile dev -i "$PYO3_PYTHON" -o ../target/wheels)
 "$venv/bin/pip" install --quiet --force-reinstall --no-deps target/wheels/autoselect-*.whl
