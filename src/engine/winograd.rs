@@ -31,48 +31,81 @@ pub enum Variant {
     F4x4,
 }
 
-/// The transform matrices of F(M x M, 3x3) with `N = M + 2`: input
-/// `B^T` (N x N), filter `G` (N x 3), output `A^T` (M x N). Constants of a
-/// type rather than a value passed in, so that the transforms' zero terms
-/// and loops fold away at compile time: a scheme passed by reference kept
-/// a load, a test and a branch per coefficient (2-3x slower transforms).
+/// One vector of lanes: the same value of `LANES` tiles. Every operation
+/// below is a loop over the lanes, which the compiler turns into one
+/// vector instruction.
+type Lanes = [f32; LANES];
+
+#[inline(always)]
+fn add(a: Lanes, b: Lanes) -> Lanes {
+    let mut out = a;
+    for (o, b) in out.iter_mut().zip(b) {
+        *o += b;
+    }
+    out
+}
+
+#[inline(always)]
+fn sub(a: Lanes, b: Lanes) -> Lanes {
+    let mut out = a;
+    for (o, b) in out.iter_mut().zip(b) {
+        *o -= b;
+    }
+    out
+}
+
+#[inline(always)]
+fn scale(k: f32, a: Lanes) -> Lanes {
+    let mut out = a;
+    for o in out.iter_mut() {
+        *o *= k;
+    }
+    out
+}
+
+/// F(M x M, 3x3) with `N = M + 2`: the filter matrix `G` (N x 3, applied
+/// once at load time in f64) and the input and output transforms `B^T x`
+/// and `A^T x` of one column of `N` values, as straight-line code factored
+/// the usual way (shared sums and differences). Applying the matrices
+/// coefficient by coefficient relied on the compiler unrolling the loops
+/// to drop the zero terms; the straight-line forms need no unrolling, take
+/// fewer operations and round less (the largest appearance2d error on the
+/// fixtures fell from 1.6e-4 to 5.8e-5).
 trait Scheme<const M: usize, const N: usize> {
-    const BT: [[f32; N]; N];
     const G: [[f64; 3]; N];
-    const AT: [[f32; N]; M];
+    fn input(x: [Lanes; N]) -> [Lanes; N];
+    fn output(x: [Lanes; N]) -> [Lanes; M];
 }
 
 /// Interpolation points 0, 1, -1 and infinity.
 struct F2;
 
 impl Scheme<2, 4> for F2 {
-    const BT: [[f32; 4]; 4] = [
-        [1.0, 0.0, -1.0, 0.0],
-        [0.0, 1.0, 1.0, 0.0],
-        [0.0, -1.0, 1.0, 0.0],
-        [0.0, 1.0, 0.0, -1.0],
-    ];
     const G: [[f64; 3]; 4] = [
         [1.0, 0.0, 0.0],
         [0.5, 0.5, 0.5],
         [0.5, -0.5, 0.5],
         [0.0, 0.0, 1.0],
     ];
-    const AT: [[f32; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+
+    /// `B^T` rows `[1, 0, -1, 0]`, `[0, 1, 1, 0]`, `[0, -1, 1, 0]`,
+    /// `[0, 1, 0, -1]`.
+    #[inline(always)]
+    fn input([d0, d1, d2, d3]: [Lanes; 4]) -> [Lanes; 4] {
+        [sub(d0, d2), add(d1, d2), sub(d2, d1), sub(d1, d3)]
+    }
+
+    /// `A^T` rows `[1, 1, 1, 0]`, `[0, 1, -1, -1]`.
+    #[inline(always)]
+    fn output([m0, m1, m2, m3]: [Lanes; 4]) -> [Lanes; 2] {
+        [add(add(m0, m1), m2), sub(sub(m1, m2), m3)]
+    }
 }
 
 /// Interpolation points 0, 1, -1, 2, -2 and infinity.
 struct F4;
 
 impl Scheme<4, 6> for F4 {
-    const BT: [[f32; 6]; 6] = [
-        [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
-        [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
-        [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
-        [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
-        [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
-        [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
-    ];
     const G: [[f64; 3]; 6] = [
         [1.0 / 4.0, 0.0, 0.0],
         [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
@@ -81,12 +114,36 @@ impl Scheme<4, 6> for F4 {
         [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
         [0.0, 0.0, 1.0],
     ];
-    const AT: [[f32; 6]; 4] = [
-        [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
-        [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
-        [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
-        [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
-    ];
+
+    /// `B^T` rows `[4, 0, -5, 0, 1, 0]`, `[0, -4, -4, 1, 1, 0]`,
+    /// `[0, 4, -4, -1, 1, 0]`, `[0, -2, -1, 2, 1, 0]`,
+    /// `[0, 2, -1, -2, 1, 0]`, `[0, 4, 0, -5, 0, 1]`.
+    #[inline(always)]
+    fn input([d0, d1, d2, d3, d4, d5]: [Lanes; 6]) -> [Lanes; 6] {
+        let (d4_minus_d2, d3_minus_d1) = (sub(d4, d2), sub(d3, d1));
+        [
+            add(sub(scale(4.0, d0), scale(5.0, d2)), d4),
+            sub(add(d3, d4), scale(4.0, add(d1, d2))),
+            add(sub(d4, d3), scale(4.0, sub(d1, d2))),
+            add(d4_minus_d2, scale(2.0, d3_minus_d1)),
+            sub(d4_minus_d2, scale(2.0, d3_minus_d1)),
+            add(sub(scale(4.0, d1), scale(5.0, d3)), d5),
+        ]
+    }
+
+    /// `A^T` rows `[1, 1, 1, 1, 1, 0]`, `[0, 1, -1, 2, -2, 0]`,
+    /// `[0, 1, 1, 4, 4, 0]`, `[0, 1, -1, 8, -8, 1]`.
+    #[inline(always)]
+    fn output([m0, m1, m2, m3, m4, m5]: [Lanes; 6]) -> [Lanes; 4] {
+        let (sum12, diff12) = (add(m1, m2), sub(m1, m2));
+        let (sum34, diff34) = (add(m3, m4), sub(m3, m4));
+        [
+            add(add(m0, sum12), sum34),
+            add(diff12, scale(2.0, diff34)),
+            add(sum12, scale(4.0, sum34)),
+            add(add(diff12, scale(8.0, diff34)), m5),
+        ]
+    }
 }
 
 /// How the output maps of a batch are cut into tiles.
@@ -324,45 +381,33 @@ fn transform_filters<const M: usize, const N: usize, S: Scheme<M, N>>(
     out
 }
 
-/// `out[i] = sum_k coefficients[i][k] * x[k]` over lanes of tiles, skipping
-/// the zero coefficients (the matrices are a [`Scheme`]'s constants, so the
-/// compiler drops those terms).
-#[inline(always)]
-fn combine<const R: usize, const N: usize>(
-    coefficients: &[[f32; N]; R],
-    x: &[[f32; LANES]; N],
-) -> [[f32; LANES]; R] {
-    let mut out = [[0.0f32; LANES]; R];
-    for (row, c) in out.iter_mut().zip(coefficients) {
-        for (&ck, xk) in c.iter().zip(x) {
-            if ck != 0.0 {
-                for (o, &v) in row.iter_mut().zip(xk) {
-                    *o += ck * v;
-                }
-            }
-        }
-    }
-    out
-}
-
-/// `coefficients * d * coefficients^T` for a lane group of `N x N` tiles
-/// stored `d[row][col][lane]`.
+/// `T x T^T` for a lane group of `N x N` tiles stored `x[row][col][lane]`,
+/// with `T` a 1-D transform of `N` values into `R`: columns first, then
+/// rows. Only `#[inline(always)]` code runs in here: a function left out
+/// of line is compiled without the caller's target features, as baseline
+/// SSE2. So `transform` is an inlined closure (a function item's `Fn` shim
+/// was not inlined), and the loops are plain (`std::array::from_fn` was
+/// not inlined either).
 #[inline(always)]
 fn sandwich<const R: usize, const N: usize>(
-    coefficients: &[[f32; N]; R],
-    d: &[[[f32; LANES]; N]; N],
-) -> [[[f32; LANES]; R]; R] {
-    // Columns first: left[i][col] = sum_k c[i][k] d[k][col].
+    transform: impl Fn([Lanes; N]) -> [Lanes; R],
+    x: &[[Lanes; N]; N],
+) -> [[Lanes; R]; R] {
     let mut left = [[[0.0f32; LANES]; N]; R];
     for col in 0..N {
-        let column: [[f32; LANES]; N] = std::array::from_fn(|k| d[k][col]);
-        let mixed = combine(coefficients, &column);
-        for i in 0..R {
-            left[i][col] = mixed[i];
+        let mut column = [[0.0f32; LANES]; N];
+        for (value, row) in column.iter_mut().zip(x) {
+            *value = row[col];
+        }
+        for (row, value) in left.iter_mut().zip(transform(column)) {
+            row[col] = value;
         }
     }
-    // Then rows: out[i][j] = sum_k left[i][k] c[j][k].
-    std::array::from_fn(|i| combine(coefficients, &left[i]))
+    let mut out = [[[0.0f32; LANES]; R]; R];
+    for (row, mixed) in out.iter_mut().zip(left) {
+        *row = transform(mixed);
+    }
+    out
 }
 
 /// Copies at most one lane group, as vector moves where it is whole
@@ -406,7 +451,11 @@ fn transform_input<const M: usize, const N: usize, S: Scheme<M, N>>(
                         }
                     }
                 }
-                let v = sandwich(&S::BT, &d);
+                let v = sandwich(
+                    #[inline(always)]
+                    |x| S::input(x),
+                    &d,
+                );
                 for (e, values) in v.iter().flatten().enumerate() {
                     let out = &mut tiles[e * total + start..e * total + start + lanes];
                     copy_lanes(&values[..lanes], out);
@@ -435,7 +484,11 @@ fn transform_output<const M: usize, const N: usize, S: Scheme<M, N>>(
                 for (e, values) in p.iter_mut().flatten().enumerate() {
                     copy_lanes(products.lanes(e, start, lanes), &mut values[..lanes]);
                 }
-                let y = sandwich(&S::AT, &p);
+                let y = sandwich(
+                    #[inline(always)]
+                    |x| S::output(x),
+                    &p,
+                );
                 for (lane, (origin, rows, cols)) in (0..lanes).zip(&mut outputs) {
                     for (r, row) in y.iter().enumerate().take(rows) {
                         let out = &mut planes[origin + r * w..origin + r * w + cols];

@@ -23,7 +23,8 @@ pub const IMAGE_CHANNELS: usize = 3;
 /// 2.25x (3x3 maps) to 3.4x (11x11) fewer multiplies than direct, F(2x2)
 /// 1.3x to 2.25x; F(4x4) measured a little faster on ResNet-34 at 84x84
 /// and stays within the contract on every fixture (largest appearance2d
-/// error 1.6e-4 against 6.3e-5 by im2col and 3.4e-5 by F(2x2)).
+/// error 5.8e-5 with the factored transforms, 1.6e-4 with the transforms
+/// applied as matrices; 6.3e-5 by im2col).
 const WINOGRAD: Variant = Variant::F4x4;
 
 /// Fewer tiles than this (a lone crop's 6x6 and 3x3 maps) go by im2col:
