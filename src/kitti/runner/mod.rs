@@ -255,9 +255,13 @@ pub fn record_path(base: &Path, sequence: &str, several: bool) -> PathBuf {
 /// With more than one worker thread (`--threads` 0, one a core, or 2 and
 /// up) the sequences run at once, each tracker on the pool they share;
 /// with one, one after the other. Each sequence's tracker is its own, so
-/// the outputs are the same either way; they are written in seqmap order,
-/// and a failure is reported for the first failing sequence in that order
-/// (the results of the sequences before it are written).
+/// the outputs are the same either way. A sequence's results file is
+/// written by the worker that tracked it, as soon as it is done (the
+/// formatting is a fifth of a motion-only run: done at the end on one
+/// thread it kept the other idle); the dump rows go into the dump in
+/// seqmap order. A failure is reported for the first failing sequence in
+/// that order, and the results of every sequence that succeeded are
+/// written.
 pub fn track_split(
     job: &TrackJob,
     tick: impl FnMut(&SeqmapEntry) + Send,
@@ -291,8 +295,9 @@ pub fn track_split(
             record.as_deref(),
             || (tick.lock().unwrap_or_else(|p| p.into_inner()))(entry),
         )?;
+        kitti::write_results(&job.out, &entry.name, &results)?;
         Ok(SequenceRun {
-            results,
+            objects: results.len(),
             dump: rows,
             seconds: t0.elapsed().as_secs_f64(),
         })
@@ -332,17 +337,16 @@ pub fn track_split(
     };
     for (entry, outcome) in job.sequences.iter().zip(runs) {
         let SequenceRun {
-            results,
+            objects,
             dump: rows,
             seconds,
         } = outcome?;
         summary.tracking_seconds += seconds;
-        summary.objects += results.len();
+        summary.objects += objects;
         summary.frames += u64::from(entry.frame_count);
         if let Some(file) = dump.as_mut() {
             file.write(&rows)?;
         }
-        kitti::write_results(&job.out, &entry.name, &results)?;
     }
     if let Some(file) = dump {
         file.finish()?;
@@ -350,10 +354,11 @@ pub fn track_split(
     Ok(summary)
 }
 
-/// One sequence tracked by [`track_split`]: its results, its selection
-/// dump rows and how long its frames took.
+/// One sequence tracked by [`track_split`], its results file written: how
+/// many objects that holds, its selection dump rows and how long its
+/// frames took.
 struct SequenceRun {
-    results: Vec<TrackResult>,
+    objects: usize,
     dump: Vec<u8>,
     seconds: f64,
 }
