@@ -4,6 +4,14 @@
 //! the pair's geometric features `g_ij`) into affinities, layer after layer.
 //! Widths may change between layers. The geometric features themselves are
 //! computed once per frame by [`pair_geometry`].
+//!
+//! Only nodes with at least one edge take part: a node without edges
+//! neither receives nor sends anything, and its affinities are zero, so
+//! leaving it out changes no output. The contract's per-edge products are
+//! regrouped by linearity into one product per layer over all nodes
+//! (`self(h_u) + neighbor(sum_v A_uv (h_v - h_u))`, and the edge MLP's
+//! first layer as `W h_i - W h_j`): a frame of the shipped size was a
+//! dozen small products a layer, each mostly call overhead.
 
 use crate::engine::activation;
 use crate::engine::contract::{wrap_theta, Version, BOX3D, BOX3D_THETA};
@@ -17,10 +25,10 @@ use crate::limits;
 pub const GEOMETRY_WIDTH: usize = 10;
 
 struct Layer {
-    /// `gnn.layers.{l}.self`, with bias.
-    own: Linear,
-    /// `gnn.layers.{l}.neighbor`, without bias.
-    neighbor: Linear,
+    /// `[self | neighbor]`: `gnn.layers.{l}.self.weight` and
+    /// `gnn.layers.{l}.neighbor.weight` side by side (`[out, 2 in]`) with
+    /// the self bias, applied to a node's `[h_u ; sum_v A_uv (h_v - h_u)]`.
+    node: Linear,
     /// The node columns of `gnn.edges.{l}.0`, applied to `h_i - h_j` as
     /// `W h_i - W h_j`.
     edge_hidden: Linear,
@@ -38,14 +46,21 @@ pub struct Gnn {
 /// Node and edge buffers of one frame.
 #[derive(Default)]
 pub struct GnnScratch {
-    trk: Vec<f32>,
-    det: Vec<f32>,
-    trk_next: Vec<f32>,
-    det_next: Vec<f32>,
-    trk_neighbor: Vec<f32>,
-    det_neighbor: Vec<f32>,
-    trk_edge: Vec<f32>,
-    det_edge: Vec<f32>,
+    graph: Graph,
+    /// Node features, then the next layer's: `[nodes, width]`.
+    nodes: Vec<f32>,
+    next: Vec<f32>,
+    /// Each node's `[h_u ; sum_v A_uv (h_v - h_u)]`: `[nodes, 2 width]`.
+    gathered: Vec<f32>,
+    /// `W h` of the edge MLP's first layer: `[nodes, hidden]`.
+    edge_nodes: Vec<f32>,
+    /// The edges' geometric features, `[edges, 10]`.
+    geometry: Vec<f32>,
+    /// The edge MLP's bias plus its geometry columns applied to `g_ij`:
+    /// `[edges, hidden]`.
+    edge_offset: Vec<f32>,
+    /// The current affinity of every edge.
+    affinity: Vec<f32>,
 }
 
 impl Gnn {
@@ -56,7 +71,7 @@ impl Gnn {
         while params.has(&format!("gnn.layers.{}.self.weight", layers.len())) {
             let l = layers.len();
             params.check_depth(&format!("gnn.layers.{l}"), l + 1, limits::MAX_GNN_LAYERS)?;
-            let width = layers.last().map_or(inputs, |layer| layer.own.outputs());
+            let width = layers.last().map_or(inputs, |layer| layer.node.outputs());
             let own = Linear::load(params, &format!("gnn.layers.{l}.self"), Some(width), true)?;
             let neighbor = Linear::load(
                 params,
@@ -72,7 +87,18 @@ impl Gnn {
                     expected: format!("[{}, {width}]", own.outputs()),
                 });
             }
-            let (edge_hidden, edge_geometry) = load_edge_hidden(params, l, own.outputs(), version)?;
+            let mut side_by_side = Vec::with_capacity(2 * own.weight().len());
+            for (own_row, neighbor_row) in own
+                .weight()
+                .chunks_exact(width)
+                .zip(neighbor.weight().chunks_exact(width))
+            {
+                side_by_side.extend_from_slice(own_row);
+                side_by_side.extend_from_slice(neighbor_row);
+            }
+            let node = Linear::from_parts(side_by_side, own.bias().map(<[f32]>::to_vec), 2 * width);
+            let (edge_hidden, edge_geometry) =
+                load_edge_hidden(params, l, node.outputs(), version)?;
             let edge_out = Linear::load(
                 params,
                 &format!("gnn.edges.{l}.2"),
@@ -88,8 +114,7 @@ impl Gnn {
                 });
             }
             layers.push(Layer {
-                own,
-                neighbor,
+                node,
                 edge_hidden,
                 edge_geometry,
                 edge_out,
@@ -106,7 +131,7 @@ impl Gnn {
 
     /// Node widths after each layer.
     pub fn widths(&self) -> Vec<usize> {
-        self.layers.iter().map(|l| l.own.outputs()).collect()
+        self.layers.iter().map(|l| l.node.outputs()).collect()
     }
 
     /// Per layer: whether its edge MLP takes the geometric features.
@@ -122,14 +147,21 @@ impl Gnn {
         self.layers.iter().any(|l| l.edge_geometry.is_some())
     }
 
+    /// Node width at the input of layer `l` (`l` = the number of layers:
+    /// the output).
+    fn width_before(&self, l: usize) -> usize {
+        match l {
+            0 => self.layers[0].node.inputs() / 2,
+            l => self.layers[l - 1].node.outputs(),
+        }
+    }
+
     /// Sizes `scratch` for up to `m` tracklet and `n` detection nodes in
     /// every layer, so that [`Gnn::forward`] on at most that many nodes
     /// does not allocate.
     pub fn reserve(&self, scratch: &mut GnnScratch, m: usize, n: usize) {
-        let widest = self
-            .layers
-            .iter()
-            .map(|l| l.own.inputs().max(l.own.outputs()))
+        let widest = (0..=self.layers.len())
+            .map(|l| self.width_before(l))
             .max()
             .unwrap_or(0);
         let hidden = self
@@ -138,18 +170,31 @@ impl Gnn {
             .map(|l| l.edge_hidden.outputs())
             .max()
             .unwrap_or(0);
-        for (buf, rows, width) in [
-            (&mut scratch.trk, m, widest),
-            (&mut scratch.det, n, widest),
-            (&mut scratch.trk_next, m, widest),
-            (&mut scratch.det_next, n, widest),
-            (&mut scratch.trk_neighbor, m, widest),
-            (&mut scratch.det_neighbor, n, widest),
-            (&mut scratch.trk_edge, m, hidden),
-            (&mut scratch.det_edge, n, hidden),
+        let (nodes, pairs) = (m + n, m * n);
+        for (buf, len) in [
+            (&mut scratch.nodes, nodes * widest),
+            (&mut scratch.next, nodes * widest),
+            (&mut scratch.gathered, nodes * 2 * widest),
+            (&mut scratch.edge_nodes, nodes * hidden),
+            (&mut scratch.geometry, pairs * GEOMETRY_WIDTH),
+            (&mut scratch.edge_offset, pairs * hidden),
+            (&mut scratch.affinity, pairs),
         ] {
-            grow(buf, rows * width);
+            grow(buf, len);
         }
+        let g = &mut scratch.graph;
+        for (list, len) in [
+            (&mut g.tracklets, m),
+            (&mut g.detections, n),
+            (&mut g.detection_node, n),
+            (&mut g.pair, pairs),
+            (&mut g.tracklet_runs, m + 1),
+            (&mut g.detection_runs, n + 1),
+            (&mut g.by_detection, pairs),
+        ] {
+            list.reserve(len.saturating_sub(list.len()));
+        }
+        g.edges.reserve(pairs.saturating_sub(g.edges.len()));
     }
 
     /// Runs all layers on `m` tracklet and `n` detection nodes (row-major
@@ -167,7 +212,7 @@ impl Gnn {
         scratch: &mut GnnScratch,
         affinity: &mut [f32],
     ) -> Result<()> {
-        let inputs = self.layers[0].own.inputs();
+        let inputs = self.width_before(0);
         let (m, n) = (tracklets.len() / inputs, detections.len() / inputs);
         let geometry_len = if self.uses_geometry() {
             m * n * GEOMETRY_WIDTH
@@ -191,82 +236,269 @@ impl Gnn {
                 ));
             }
         }
-        for (a, &e) in affinity.iter_mut().zip(edges) {
-            *a = if e { 1.0 } else { 0.0 };
-        }
-        if m == 0 && n == 0 {
+        affinity.fill(0.0);
+        self.reserve(scratch, m, n);
+        let GnnScratch {
+            graph,
+            nodes,
+            next,
+            gathered,
+            edge_nodes,
+            geometry: edge_geometry,
+            edge_offset,
+            affinity: edge_affinity,
+        } = scratch;
+        graph.build(edges, m, n);
+        let (count, edge_count) = (graph.nodes(), graph.edges.len());
+        if edge_count == 0 {
             return Ok(());
         }
-        let GnnScratch {
-            trk,
-            det,
-            trk_next,
-            det_next,
-            trk_neighbor,
-            det_neighbor,
-            trk_edge,
-            det_edge,
-        } = scratch;
-        grow(trk, m * inputs).copy_from_slice(tracklets);
-        grow(det, n * inputs).copy_from_slice(detections);
-        for layer in &self.layers {
-            let (from, to) = (layer.own.inputs(), layer.own.outputs());
-            let trk_new = grow(trk_next, m * to);
-            let det_new = grow(det_next, n * to);
-            let trk_proj = grow(trk_neighbor, m * to);
-            let det_proj = grow(det_neighbor, n * to);
-            layer.own.forward(&trk[..m * from], m, trk_new);
-            layer.own.forward(&det[..n * from], n, det_new);
-            layer.neighbor.forward(&trk[..m * from], m, trk_proj);
-            layer.neighbor.forward(&det[..n * from], n, det_proj);
-            let weights = &*affinity;
-            aggregate(trk_new, trk_proj, det_proj, to, |i, j| {
-                edges[i * n + j].then(|| weights[i * n + j])
-            });
-            aggregate(det_new, det_proj, trk_proj, to, |j, i| {
-                edges[i * n + j].then(|| weights[i * n + j])
-            });
-            std::mem::swap(trk, trk_next);
-            std::mem::swap(det, det_next);
-            if m > 0 && n > 0 {
-                let hidden = layer.edge_hidden.outputs();
-                let trk_q = grow(trk_edge, m * hidden);
-                let det_q = grow(det_edge, n * hidden);
-                // edge(h_i - h_j) starts with W h_i - W h_j + b (linearity).
-                kernels::linear(layer.edge_hidden.weight(), None, &trk[..m * to], m, trk_q);
-                kernels::linear(layer.edge_hidden.weight(), None, &det[..n * to], n, det_q);
-                let (trk_q, det_q) = (&*trk_q, &*det_q);
-                let bias = layer.edge_hidden.bias().unwrap_or(&[]);
-                let out_weight = layer.edge_out.weight();
-                let out_bias = layer.edge_out.bias().map_or(0.0, |b| b[0]);
-                let geo_weight = layer.edge_geometry.as_deref();
-                parallel::for_each_chunk(affinity, n, n * hidden, |i, row| {
-                    let qi = &trk_q[i * hidden..(i + 1) * hidden];
-                    for (j, a) in row.iter_mut().enumerate() {
-                        if !edges[i * n + j] {
-                            *a = 0.0;
-                            continue;
-                        }
-                        let qj = &det_q[j * hidden..(j + 1) * hidden];
-                        let g = geo_weight.map(|w| {
-                            let start = (i * n + j) * GEOMETRY_WIDTH;
-                            (w, &geometry[start..start + GEOMETRY_WIDTH])
-                        });
-                        let mut logit = out_bias;
-                        for k in 0..hidden {
-                            let mut pre = qi[k] - qj[k] + bias[k];
-                            if let Some((w, g)) = g {
-                                let w = &w[k * GEOMETRY_WIDTH..(k + 1) * GEOMETRY_WIDTH];
-                                pre += w.iter().zip(g).map(|(w, g)| w * g).sum::<f32>();
-                            }
-                            logit += out_weight[k] * pre.max(0.0);
-                        }
-                        *a = activation::sigmoid(logit);
-                    }
-                });
+        let rows = graph
+            .tracklets
+            .iter()
+            .map(|&i| &tracklets[i * inputs..(i + 1) * inputs]);
+        let rows = rows.chain(
+            graph
+                .detections
+                .iter()
+                .map(|&j| &detections[j * inputs..(j + 1) * inputs]),
+        );
+        for (node, row) in nodes.chunks_exact_mut(inputs).zip(rows) {
+            node.copy_from_slice(row);
+        }
+        if self.uses_geometry() {
+            for (row, &p) in edge_geometry
+                .chunks_exact_mut(GEOMETRY_WIDTH)
+                .zip(&graph.pair)
+            {
+                row.copy_from_slice(&geometry[p * GEOMETRY_WIDTH..(p + 1) * GEOMETRY_WIDTH]);
             }
         }
+        let edge_geometry = &edge_geometry[..edge_count * GEOMETRY_WIDTH];
+        let edge_affinity = &mut edge_affinity[..edge_count];
+        edge_affinity.fill(1.0);
+        for (l, layer) in self.layers.iter().enumerate() {
+            let (from, to) = (self.width_before(l), layer.node.outputs());
+            let gathered = &mut gathered[..count * 2 * from];
+            graph.gather(&nodes[..count * from], from, edge_affinity, gathered);
+            let updated = &mut next[..count * to];
+            layer.node.forward(gathered, count, updated);
+            kernels::relu(updated);
+            std::mem::swap(nodes, next);
+
+            let hidden = layer.edge_hidden.outputs();
+            let projected = &mut edge_nodes[..count * hidden];
+            kernels::linear(
+                layer.edge_hidden.weight(),
+                None,
+                &nodes[..count * to],
+                count,
+                projected,
+            );
+            let offset = &mut edge_offset[..edge_count * hidden];
+            match &layer.edge_geometry {
+                Some(weight) => kernels::linear(
+                    weight,
+                    layer.edge_hidden.bias(),
+                    edge_geometry,
+                    edge_count,
+                    offset,
+                ),
+                None => {
+                    let bias = layer.edge_hidden.bias().unwrap_or(&[]);
+                    for row in offset.chunks_exact_mut(hidden) {
+                        row.copy_from_slice(bias);
+                    }
+                }
+            }
+            let head = EdgeHead {
+                hidden: projected,
+                offset,
+                weight: layer.edge_out.weight(),
+                bias: layer.edge_out.bias().map_or(0.0, |b| b[0]),
+            };
+            head.affinities(&graph.edges, edge_affinity);
+        }
+        for (&p, &a) in graph.pair.iter().zip(edge_affinity.iter()) {
+            affinity[p] = a;
+        }
         Ok(())
+    }
+}
+
+/// The graph of one frame: the nodes with an edge and the edges between
+/// them, listed from both ends. Tracklet nodes come first (`0..p`), then
+/// detection nodes (`p..p + q`), each side in input order.
+#[derive(Default)]
+struct Graph {
+    /// The input rows of the tracklet nodes.
+    tracklets: Vec<usize>,
+    /// The input rows of the detection nodes.
+    detections: Vec<usize>,
+    /// Detection `j`'s node (for the detections with an edge).
+    detection_node: Vec<usize>,
+    /// (tracklet node, detection node) of every edge, in row-major order
+    /// of the input pairs: a tracklet's edges are a run, by detection.
+    edges: Vec<(usize, usize)>,
+    /// Each edge's position in the `[m, n]` pairs.
+    pair: Vec<usize>,
+    /// Where each tracklet node's run of `edges` starts, and its end.
+    tracklet_runs: Vec<usize>,
+    /// The edges by detection node, each run by tracklet.
+    by_detection: Vec<usize>,
+    /// Where each detection node's run of `by_detection` starts, and its end.
+    detection_runs: Vec<usize>,
+}
+
+impl Graph {
+    fn build(&mut self, edges: &[bool], m: usize, n: usize) {
+        let row = |i: usize| &edges[i * n..(i + 1) * n];
+        self.tracklets.clear();
+        self.tracklets
+            .extend((0..m).filter(|&i| row(i).contains(&true)));
+        self.detections.clear();
+        self.detections
+            .extend((0..n).filter(|&j| (0..m).any(|i| edges[i * n + j])));
+        let p = self.tracklets.len();
+        self.detection_node.clear();
+        self.detection_node.resize(n, 0);
+        for (k, &j) in self.detections.iter().enumerate() {
+            self.detection_node[j] = p + k;
+        }
+        self.edges.clear();
+        self.pair.clear();
+        self.tracklet_runs.clear();
+        for (a, &i) in self.tracklets.iter().enumerate() {
+            self.tracklet_runs.push(self.edges.len());
+            for j in (0..n).filter(|&j| row(i)[j]) {
+                self.edges.push((a, self.detection_node[j]));
+                self.pair.push(i * n + j);
+            }
+        }
+        self.tracklet_runs.push(self.edges.len());
+        // A stable counting sort by detection node keeps each detection's
+        // edges in tracklet order.
+        let q = self.detections.len();
+        self.detection_runs.clear();
+        self.detection_runs.resize(q + 1, 0);
+        for &(_, b) in &self.edges {
+            self.detection_runs[b - p + 1] += 1;
+        }
+        for k in 0..q {
+            self.detection_runs[k + 1] += self.detection_runs[k];
+        }
+        // Detection nodes' next free slot, kept where their input rows'
+        // node numbers were (no longer needed).
+        let next = &mut self.detection_node[..q];
+        next.copy_from_slice(&self.detection_runs[..q]);
+        self.by_detection.clear();
+        self.by_detection.resize(self.edges.len(), 0);
+        for (e, &(_, b)) in self.edges.iter().enumerate() {
+            self.by_detection[next[b - p]] = e;
+            next[b - p] += 1;
+        }
+    }
+
+    fn nodes(&self) -> usize {
+        self.tracklets.len() + self.detections.len()
+    }
+
+    /// Writes every node's `[h_u ; sum_v A_uv (h_v - h_u)]` (`2 width`
+    /// values) into `gathered`, from the node features `h` and the edges'
+    /// current affinities; the neighbours are summed in increasing order.
+    /// Nodes are split over the pool when it pays, each with its own fixed
+    /// order of sums.
+    fn gather(&self, h: &[f32], width: usize, affinity: &[f32], gathered: &mut [f32]) {
+        let p = self.tracklets.len();
+        let work = self.edges.len() * width / self.nodes().max(1);
+        parallel::for_each_chunk(gathered, 2 * width, work, |u, row| {
+            let own = &h[u * width..(u + 1) * width];
+            let (copy, sum) = row.split_at_mut(width);
+            copy.copy_from_slice(own);
+            sum.fill(0.0);
+            let mut add = |v: usize, a: f32| {
+                let theirs = &h[v * width..(v + 1) * width];
+                for ((s, &t), &o) in sum.iter_mut().zip(theirs).zip(own) {
+                    *s += a * (t - o);
+                }
+            };
+            if u < p {
+                let run = self.tracklet_runs[u]..self.tracklet_runs[u + 1];
+                for (&(_, v), &a) in self.edges[run.clone()].iter().zip(&affinity[run]) {
+                    add(v, a);
+                }
+            } else {
+                let runs = &self.detection_runs;
+                for &e in &self.by_detection[runs[u - p]..runs[u - p + 1]] {
+                    add(self.edges[e].0, affinity[e]);
+                }
+            }
+        });
+    }
+}
+
+/// The edge MLP of one layer after its first product: `hidden` holds `W h`
+/// for every node and `offset` the bias plus the geometry columns applied
+/// to `g_ij` for every edge, so that an edge's hidden layer is
+/// `ReLU(W h_i - W h_j + offset)`, then `weight` and `bias` to one logit.
+struct EdgeHead<'a> {
+    hidden: &'a [f32],
+    offset: &'a [f32],
+    weight: &'a [f32],
+    bias: f32,
+}
+
+/// Edges per chunk of [`EdgeHead::affinities`]' parallel region.
+const EDGES_PER_CHUNK: usize = 64;
+
+impl EdgeHead<'_> {
+    /// `sigmoid` of every edge's logit into `affinity`. The logit's sum
+    /// runs in eight interleaved partial sums combined in a fixed tree,
+    /// the same on every instruction set, so that it vectorises.
+    fn affinities(&self, edges: &[(usize, usize)], affinity: &mut [f32]) {
+        let width = self.weight.len();
+        parallel::for_each_chunk(
+            affinity,
+            EDGES_PER_CHUNK,
+            EDGES_PER_CHUNK * width,
+            |c, chunk| {
+                let first = c * EDGES_PER_CHUNK;
+                activation::vectorized(
+                    #[inline(always)]
+                    || {
+                        for (k, a) in chunk.iter_mut().enumerate() {
+                            let e = first + k;
+                            let (i, j) = edges[e];
+                            *a = self.logit(
+                                &self.hidden[i * width..(i + 1) * width],
+                                &self.hidden[j * width..(j + 1) * width],
+                                &self.offset[e * width..(e + 1) * width],
+                            );
+                        }
+                    },
+                );
+                activation::sigmoid_in_place(chunk);
+            },
+        );
+    }
+
+    #[inline(always)]
+    fn logit(&self, tracklet: &[f32], detection: &[f32], offset: &[f32]) -> f32 {
+        const LANES: usize = 8;
+        let mut partial = [0.0f32; LANES];
+        let terms = tracklet
+            .chunks(LANES)
+            .zip(detection.chunks(LANES))
+            .zip(offset.chunks(LANES))
+            .zip(self.weight.chunks(LANES));
+        for (((t, d), o), w) in terms {
+            for lane in 0..t.len() {
+                let pre = t[lane] - d[lane] + o[lane];
+                partial[lane] += w[lane] * pre.max(0.0);
+            }
+        }
+        let [a, b, c, d, e, f, g, h] = partial;
+        self.bias + (((a + b) + (c + d)) + ((e + f) + (g + h)))
     }
 }
 
@@ -348,30 +580,4 @@ pub fn pair_geometry(
             ]);
         }
     }
-}
-
-/// `node_u = ReLU(node_u + sum_v A_uv * (proj_other_v - proj_own_u))` over
-/// the neighbours `v` of each node `u`, in increasing `v`; `weight(u, v)`
-/// gives `A_uv` on edges and `None` off them. Nodes update in parallel
-/// (when worth it), each with its own fixed order of sums.
-fn aggregate(
-    nodes: &mut [f32],
-    own: &[f32],
-    other: &[f32],
-    width: usize,
-    weight: impl Fn(usize, usize) -> Option<f32> + Sync,
-) {
-    let others = other.len() / width;
-    parallel::for_each_chunk(nodes, width, others * width, |u, node| {
-        let mine = &own[u * width..(u + 1) * width];
-        for v in 0..others {
-            if let Some(a) = weight(u, v) {
-                let theirs = &other[v * width..(v + 1) * width];
-                for k in 0..width {
-                    node[k] += a * (theirs[k] - mine[k]);
-                }
-            }
-        }
-        kernels::relu(node);
-    });
 }
