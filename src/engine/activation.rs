@@ -5,15 +5,21 @@
 //!
 //! Why not libm: its `expf`/`tanhf` are scalar calls that dominated a
 //! motion-only frame. Why the results are deterministic: every function is
-//! branch-free arithmetic (selects, not jumps) written without fused
-//! multiply-adds, and Rust never contracts `a * b + c`, so the vector lanes,
-//! the scalar tail and the scalar calls all perform the same IEEE operations
-//! in the same order: the same bits for a value whatever its position in a
-//! slice, the slice's length, the thread or the instruction set.
+//! branch-free arithmetic (selects, not jumps) whose multiply-adds are
+//! written as `f32::mul_add`, which Rust defines as fused (one rounding)
+//! on every target, and Rust never contracts a separate `a * b + c`. So
+//! the vector lanes, the scalar tail and the scalar calls all perform the
+//! same IEEE operations in the same order: the same bits for a value
+//! whatever its position in a slice, the slice's length, the thread or the
+//! instruction set. Inside the vectorised region `mul_add` is the FMA
+//! instruction (half the operations of a multiply and an add, and a
+//! shorter dependency chain); outside it, it is a call to the exactly
+//! rounded `fmaf`, so hot loops call the slice forms or run in
+//! [`vectorized`].
 //!
 //! Accuracy against the exact function (measured by the unit tests below
 //! over dense grids, against f64 libm rounded as exact):
-//! - [`exp`]: at most 1.5 ulp on `[-87.33, 88.72]`; results below the
+//! - [`exp`]: at most 1 ulp on `[-87.33, 88.72]`; results below the
 //!   smallest normal f32 (x < -87.34) are 0, above f32::MAX (x > 88.73) +inf.
 //! - [`sigmoid`]: at most 3 ulp wherever the result is a normal f32
 //!   (x >= -87).
@@ -49,7 +55,7 @@ fn reduce(x: f32) -> (i32, f32) {
     let shifted = x * LOG2_E + ROUNDER;
     let n_int = (shifted.to_bits() as i32).wrapping_sub(ROUNDER.to_bits() as i32);
     let n = shifted - ROUNDER;
-    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let r = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, x));
     (n_int, r)
 }
 
@@ -75,7 +81,7 @@ fn expm1_over_r(r: f32) -> f32 {
     ];
     let mut p = C[7];
     for &c in C[..7].iter().rev() {
-        p = p * r + c;
+        p = p.mul_add(r, c);
     }
     p
 }
@@ -90,7 +96,7 @@ pub fn exp(x: f32) -> f32 {
     // 2^128 has no f32 exponent: scale by 2^127, then double.
     let split = n > 127;
     let scale = power_of_two(if split { 127 } else { n });
-    let value = (1.0 + r * expm1_over_r(r)) * scale;
+    let value = r.mul_add(expm1_over_r(r), 1.0) * scale;
     let value = if split { value * 2.0 } else { value };
     if underflows {
         0.0
@@ -119,7 +125,7 @@ pub fn tanh(x: f32) -> f32 {
     // e^y - 1 = 2^n (e^r - 1) + (2^n - 1); both terms are exact scalings.
     let (n, r) = reduce(y);
     let scale = power_of_two(n);
-    let u = scale * (r * expm1_over_r(r)) + (scale - 1.0);
+    let u = scale.mul_add(r * expm1_over_r(r), scale - 1.0);
     let t = u / (u + 2.0);
     let t = if magnitude < TANH_LINEAR {
         magnitude
@@ -225,9 +231,9 @@ mod tests {
     }
 
     #[test]
-    fn exp_is_within_one_and_a_half_ulp() {
+    fn exp_is_within_one_ulp() {
         let (err, at) = worst(&grid(-87.33, 88.72, 2_000_000), exp, f64::exp);
-        assert!(err <= 1.5, "{err} ulp at {at}");
+        assert!(err <= 1.0, "{err} ulp at {at}");
     }
 
     #[test]
