@@ -40,15 +40,60 @@ pub fn format_result_line(r: &TrackResult) -> String {
     let mut s = String::with_capacity(160);
     let _ = write!(
         s,
-        "{} {} {} -1 -1 {alpha:.6}",
+        "{} {} {} -1 -1 ",
         r.frame,
         r.track_id,
         r.class.kitti_name()
     );
+    push_fixed6(&mut s, alpha);
     for v in r.numeric_fields() {
-        let _ = write!(s, " {v:.6}");
+        s.push(' ');
+        push_fixed6(&mut s, v);
     }
     s
+}
+
+/// Appends `v` exactly as `format!("{v:.6}")` writes it: the exact binary
+/// value rounded to six decimals, ties to even, with the sign of negative
+/// values (also when they round to zero). Six fixed decimals are a scaled
+/// integer, which integer arithmetic rounds exactly in a tenth of the time
+/// of the general formatter, which made up most of the time a motion-only
+/// run spent writing results. Values of 1e15 and above (no KITTI field
+/// comes near) and non-finite ones go through the general formatter.
+pub fn push_fixed6(out: &mut String, v: f64) {
+    const SCALE: u128 = 1_000_000;
+    if !v.is_finite() || v.abs() >= 1e15 {
+        let _ = write!(out, "{v:.6}");
+        return;
+    }
+    let bits = v.to_bits();
+    let biased = ((bits >> 52) & 0x7ff) as i32;
+    let fraction = u128::from(bits & ((1u64 << 52) - 1));
+    // v = mantissa * 2^exponent exactly.
+    let (mantissa, exponent) = if biased == 0 {
+        (fraction, -1074)
+    } else {
+        (fraction | (1 << 52), biased - 1075)
+    };
+    let scaled = mantissa * SCALE;
+    let micros = if exponent >= 0 {
+        // |v| < 1e15, so v * 1e6 < 2^70.
+        scaled << exponent
+    } else if exponent <= -127 {
+        // scaled < 2^73: far below half a unit of the last place.
+        0
+    } else {
+        let shift = -exponent as u32;
+        let (quotient, remainder) = (scaled >> shift, scaled & ((1u128 << shift) - 1));
+        let half = 1u128 << (shift - 1);
+        let up = remainder > half || (remainder == half && quotient & 1 == 1);
+        quotient + u128::from(up)
+    };
+    if bits >> 63 == 1 {
+        out.push('-');
+    }
+    let (whole, micro) = ((micros / SCALE) as u64, (micros % SCALE) as u32);
+    let _ = write!(out, "{whole}.{micro:06}");
 }
 
 impl TrackResult {

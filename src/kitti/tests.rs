@@ -270,3 +270,57 @@ fn observation_angle_wraps() {
     let a = observation_angle(&b);
     assert!((a - (3.0 + std::f64::consts::FRAC_PI_4 - 2.0 * std::f64::consts::PI)).abs() < 1e-12);
 }
+
+/// The six-decimal writer agrees with the standard library's `{:.6}`
+/// (exact decimal rounding, ties to even) on exact ties (odd multiples of
+/// 2^-7 and finer, whose scaled value ends in exactly one half), on values
+/// whose rounding carries into the integer part, on signed zeros and tiny
+/// negatives, on subnormals, around the 1e15 limit and on pseudo-random
+/// values over thirty decades of both signs.
+#[test]
+fn six_decimal_writer_matches_the_standard_formatter() {
+    let mut values = vec![
+        0.0,
+        -0.0,
+        1e-300,
+        -1e-300,
+        f64::from_bits(1),
+        -f64::from_bits(1),
+        4e-7,
+        5e-7,
+        -5e-7,
+        0.999_999_5,
+        0.999_999_499_999,
+        -9.999_999_5,
+        123_456.999_999_9,
+        999_999_999_999_999.9,
+        1e15,
+        -1e15,
+        2.5e15,
+        f64::MAX,
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for shift in 7..=30 {
+        for odd in [1u64, 3, 5, 7, 125, 625, 15_625, 78_125, 1_000_001] {
+            let v = odd as f64 / (1u64 << shift) as f64;
+            values.extend([v, -v, v + 17.0, -(v + 4096.0)]);
+        }
+    }
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    for _ in 0..200_000 {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let unit = (state >> 11) as f64 / (1u64 << 53) as f64;
+        let decade = (state % 30) as i32 - 15;
+        let sign = if state & (1 << 40) == 0 { 1.0 } else { -1.0 };
+        values.push(sign * unit * 10f64.powi(decade));
+    }
+    for v in values {
+        let mut ours = String::new();
+        push_fixed6(&mut ours, v);
+        assert_eq!(ours, format!("{v:.6}"), "bits {:#x}", v.to_bits());
+    }
+}
