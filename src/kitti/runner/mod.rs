@@ -16,9 +16,10 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 use std::time::Instant;
 
-use rayon::prelude::*;
 use thiserror::Error;
 
 mod trackers;
@@ -324,10 +325,7 @@ pub fn track_split(
             let mut shared = job.options.clone();
             shared.flags.threads = 0;
             run_inside(pool.as_ref(), || {
-                job.sequences
-                    .par_iter()
-                    .map(|entry| run(entry, &shared))
-                    .collect()
+                longest_first(&job.sequences, |entry| run(entry, &shared))
             })
         }
     };
@@ -352,6 +350,37 @@ pub fn track_split(
         file.finish()?;
     }
     Ok(summary)
+}
+
+/// `run` over every sequence on the current pool, each worker taking the
+/// longest sequence not yet started (ties in seqmap order), so that no
+/// long sequence starts last and runs alone while the other workers idle.
+/// The outcomes come back in seqmap order.
+fn longest_first<R: Send>(
+    sequences: &[SeqmapEntry],
+    run: impl Fn(&SeqmapEntry) -> R + Sync,
+) -> Vec<R> {
+    let mut order: Vec<usize> = (0..sequences.len()).collect();
+    order.sort_by_key(|&k| std::cmp::Reverse(sequences[k].frame_count));
+    let next = AtomicUsize::new(0);
+    let done = Mutex::new(Vec::with_capacity(sequences.len()));
+    rayon::scope(|scope| {
+        for _ in 0..rayon::current_num_threads().min(sequences.len()) {
+            scope.spawn(|_| {
+                while let Some(&k) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let outcome = run(&sequences[k]);
+                    done.lock()
+                        .unwrap_or_else(|poisoned| poisoned.into_inner())
+                        .push((k, outcome));
+                }
+            });
+        }
+    });
+    let mut done = done
+        .into_inner()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    done.sort_by_key(|&(k, _)| k);
+    done.into_iter().map(|(_, outcome)| outcome).collect()
 }
 
 /// One sequence tracked by [`track_split`], its results file written: how
