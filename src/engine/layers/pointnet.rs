@@ -99,16 +99,22 @@ impl PointNet {
         } = scratch;
         let mut input: &[f32] = points;
         let (mut current, mut spare) = (a, b);
-        for layer in &self.point {
+        for (k, layer) in self.point.iter().enumerate() {
             let y = grow(current, count * layer.outputs());
             layer.forward(input, count, y);
-            kernels::relu(y);
+            // The last layer's ReLU is folded into the max below.
+            if k + 1 < POINT_LAYERS {
+                kernels::relu(y);
+            }
             std::mem::swap(&mut current, &mut spare);
             input = &spare[..count * layer.outputs()];
         }
+        // max over points of ReLU(v) is max(0, max over points of v): the
+        // pool starts at 0 and the last layer's outputs go in as they are,
+        // one pass over them fewer.
         let width = self.point[POINT_LAYERS - 1].outputs();
         let pooled = grow(pooled, width);
-        pooled.fill(f32::NEG_INFINITY);
+        pooled.fill(0.0);
         for row in input.chunks_exact(width) {
             kernels::max_into(pooled, row);
         }
