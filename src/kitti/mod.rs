@@ -163,6 +163,9 @@ impl<'a> Fields<'a> {
 
     fn f64(&self, idx: usize, name: &'static str) -> Result<f64, KittiError> {
         let raw = self.fields[idx];
+        if let Some(v) = short_decimal(raw) {
+            return Ok(v);
+        }
         match raw.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
             Ok(_) => Err(KittiError::InvalidValue {
@@ -210,6 +213,45 @@ impl<'a> Fields<'a> {
             kind,
         }
     }
+}
+
+/// A plain decimal (`[-+]digits[.digits]`, no exponent) of at most 15
+/// significant digits, read as `str::parse` reads it: its digits are an
+/// integer below 2^53 and a power of ten up to 10^22 is exact in f64, so
+/// one division is the correctly rounded value (Clinger's fast path, the
+/// one `str::parse` takes for these). `None` for anything else, which the
+/// caller parses in full. Detection files are all such numbers, and
+/// parsing them was most of the time spent reading a sequence.
+fn short_decimal(raw: &str) -> Option<f64> {
+    const POWERS: [f64; 16] = [
+        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+    ];
+    let bytes = raw.as_bytes();
+    let (negative, digits) = match bytes.first()? {
+        b'-' => (true, &bytes[1..]),
+        b'+' => (false, &bytes[1..]),
+        _ => (false, bytes),
+    };
+    let (mut mantissa, mut count, mut decimals, mut point) = (0u64, 0usize, 0usize, false);
+    for &b in digits {
+        match b {
+            b'0'..=b'9' => {
+                mantissa = mantissa * 10 + u64::from(b - b'0');
+                count += 1;
+                decimals += usize::from(point);
+            }
+            b'.' if !point => point = true,
+            _ => return None,
+        }
+        if count > 15 {
+            return None;
+        }
+    }
+    if count == 0 {
+        return None;
+    }
+    let magnitude = mantissa as f64 / POWERS[decimals];
+    Some(if negative { -magnitude } else { magnitude })
 }
 
 /// Non-empty lines of a text file with their 1-based line numbers.

@@ -324,3 +324,62 @@ fn six_decimal_writer_matches_the_standard_formatter() {
         assert_eq!(ours, format!("{v:.6}"), "bits {:#x}", v.to_bits());
     }
 }
+
+/// The short-decimal reader gives `str::parse`'s value, bit for bit, on
+/// every string it takes (signs, leading and trailing zeros, a bare point
+/// at either end, up to 15 digits with up to 15 decimals), and leaves
+/// what it cannot read exactly (more digits, exponents, other text) to it.
+#[test]
+fn short_decimals_read_as_the_standard_parser_reads_them() {
+    for text in [
+        "0",
+        "-0.0",
+        "+1",
+        "1.",
+        ".5",
+        "-.25",
+        "007.50",
+        "999999999999999",
+    ] {
+        let ours = short_decimal(text).unwrap_or_else(|| panic!("{text} not taken"));
+        assert_eq!(
+            ours.to_bits(),
+            text.parse::<f64>().unwrap().to_bits(),
+            "{text}"
+        );
+    }
+    for text in [
+        "",
+        "-",
+        ".",
+        "1e3",
+        "1.2.3",
+        "nan",
+        "inf",
+        "1,5",
+        "1234567890123456",
+        "0.1234567890123456",
+    ] {
+        assert_eq!(short_decimal(text), None, "{text}");
+    }
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    for _ in 0..300_000 {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let digits = 1 + (state % 15) as usize;
+        let decimals = ((state >> 8) % (digits as u64 + 1)) as usize;
+        let value = (state >> 16) % 10u64.pow(digits as u32);
+        let mut text = format!("{value:0digits$}");
+        text.insert(digits - decimals, '.');
+        if state & (1 << 60) != 0 {
+            text.insert(0, '-');
+        }
+        let ours = short_decimal(&text).unwrap_or_else(|| panic!("{text} not taken"));
+        assert_eq!(
+            ours.to_bits(),
+            text.parse::<f64>().unwrap().to_bits(),
+            "{text}"
+        );
+    }
+}
