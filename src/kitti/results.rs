@@ -56,13 +56,13 @@ pub fn format_result_line(r: &TrackResult) -> String {
 /// Appends `v` exactly as `format!("{v:.6}")` writes it: the exact binary
 /// value rounded to six decimals, ties to even, with the sign of negative
 /// values (also when they round to zero). Six fixed decimals are a scaled
-/// integer, which integer arithmetic rounds exactly in a tenth of the time
-/// of the general formatter, which made up most of the time a motion-only
-/// run spent writing results. Values of 1e15 and above (no KITTI field
-/// comes near) and non-finite ones go through the general formatter.
+/// integer, which integer arithmetic rounds exactly; the general
+/// formatter took most of the time a motion-only run spent writing
+/// results. Values of 1e12 and above (no KITTI field comes near) and
+/// non-finite ones go through the general formatter.
 pub fn push_fixed6(out: &mut String, v: f64) {
     const SCALE: u128 = 1_000_000;
-    if !v.is_finite() || v.abs() >= 1e15 {
+    if !v.is_finite() || v.abs() >= 1e12 {
         let _ = write!(out, "{v:.6}");
         return;
     }
@@ -77,7 +77,7 @@ pub fn push_fixed6(out: &mut String, v: f64) {
     };
     let scaled = mantissa * SCALE;
     let micros = if exponent >= 0 {
-        // |v| < 1e15, so v * 1e6 < 2^70.
+        // |v| < 1e12, so v * 1e6 < 2^60.
         scaled << exponent
     } else if exponent <= -127 {
         // scaled < 2^73: far below half a unit of the last place.
@@ -89,11 +89,32 @@ pub fn push_fixed6(out: &mut String, v: f64) {
         let up = remainder > half || (remainder == half && quotient & 1 == 1);
         quotient + u128::from(up)
     };
-    if bits >> 63 == 1 {
-        out.push('-');
+    // Digits from the last, written into the tail of a buffer: the sign,
+    // at most 12 integer digits (below 1e12), the point and six decimals.
+    let mut text = [0u8; 24];
+    let mut at = text.len();
+    // At most 1e18 (1e12 and up went to the general formatter).
+    let mut rest = micros as u64;
+    for place in 0.. {
+        if place == 6 {
+            at -= 1;
+            text[at] = b'.';
+        }
+        at -= 1;
+        text[at] = b'0' + (rest % 10) as u8;
+        rest /= 10;
+        if rest == 0 && place >= 6 {
+            break;
+        }
     }
-    let (whole, micro) = ((micros / SCALE) as u64, (micros % SCALE) as u32);
-    let _ = write!(out, "{whole}.{micro:06}");
+    if bits >> 63 == 1 {
+        at -= 1;
+        text[at] = b'-';
+    }
+    // ASCII digits, a point and a sign: always UTF-8.
+    if let Ok(text) = std::str::from_utf8(&text[at..]) {
+        out.push_str(text);
+    }
 }
 
 impl TrackResult {

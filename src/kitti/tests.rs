@@ -275,7 +275,7 @@ fn observation_angle_wraps() {
 /// (exact decimal rounding, ties to even) on exact ties (odd multiples of
 /// 2^-7 and finer, whose scaled value ends in exactly one half), on values
 /// whose rounding carries into the integer part, on signed zeros and tiny
-/// negatives, on subnormals, around the 1e15 limit and on pseudo-random
+/// negatives, on subnormals, around the 1e12 limit and on pseudo-random
 /// values over thirty decades of both signs.
 #[test]
 fn six_decimal_writer_matches_the_standard_formatter() {
@@ -293,9 +293,10 @@ fn six_decimal_writer_matches_the_standard_formatter() {
         0.999_999_499_999,
         -9.999_999_5,
         123_456.999_999_9,
-        999_999_999_999_999.9,
-        1e15,
-        -1e15,
+        999_999_999_999.999_9,
+        -999_999_999_999.999_5,
+        1e12,
+        -1e12,
         2.5e15,
         f64::MAX,
         f64::NAN,
