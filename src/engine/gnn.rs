@@ -10,8 +10,8 @@
 //! leaving it out changes no output. The contract's per-edge products are
 //! regrouped by linearity into one product per layer over all nodes
 //! (`self(h_u) + neighbor(sum_v A_uv (h_v - h_u))`, and the edge MLP's
-//! first layer as `W h_i - W h_j`): a frame of the shipped size was a
-//! dozen small products a layer, each mostly call overhead.
+//! first layer as `W h_i - W h_j`): six small products a layer, each
+//! mostly call overhead at the shipped size, became three.
 
 use crate::engine::activation;
 use crate::engine::contract::{wrap_theta, Version, BOX3D, BOX3D_THETA};

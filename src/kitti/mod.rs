@@ -11,7 +11,7 @@
 //! - PNG images, converted to RGB8 -> [`RgbImage`];
 //! - seqmap files (`NNNN empty 000000 <frames>`) -> [`SeqmapEntry`];
 //! - grouping of detections / labels by frame ([`group_by_frame`]);
-//! - the tracking results writer ([`write_results`], [`format_result_line`]);
+//! - the tracking results writer ([`write_results`], [`push_result_line`]);
 //! - the 3D-MOT evaluation ([`eval`]) and the demo's synthetic scene ([`scene`]);
 //! - trackers run over a data directory, one results file a sequence
 //!   ([`runner`]: what `autoselect track` does).

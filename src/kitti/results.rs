@@ -30,27 +30,26 @@ pub fn observation_angle(b: &Box3d) -> f64 {
     a
 }
 
-/// Formats one results line (no trailing newline):
+/// Appends one results line (no trailing newline) to `out`:
 /// `frame id type truncated occluded alpha x1 y1 x2 y2 h w l x y z rot_y score`.
 /// Truncated and occluded are written as `-1 -1`, the devkit's "unset" values
 /// for results (`writeLabels.m`; results must leave every field the benchmark
-/// does not evaluate at its invalid default).
-pub fn format_result_line(r: &TrackResult) -> String {
+/// does not evaluate at its invalid default). Both writers build a whole
+/// file's text, so no line needs a string of its own.
+pub fn push_result_line(out: &mut String, r: &TrackResult) {
     let alpha = r.alpha.unwrap_or_else(|| observation_angle(&r.box3d));
-    let mut s = String::with_capacity(160);
     let _ = write!(
-        s,
+        out,
         "{} {} {} -1 -1 ",
         r.frame,
         r.track_id,
         r.class.kitti_name()
     );
-    push_fixed6(&mut s, alpha);
+    push_fixed6(out, alpha);
     for v in r.numeric_fields() {
-        s.push(' ');
-        push_fixed6(&mut s, v);
+        out.push(' ');
+        push_fixed6(out, v);
     }
-    s
 }
 
 /// Appends `v` exactly as `format!("{v:.6}")` writes it: the exact binary
@@ -149,7 +148,7 @@ pub fn write_results(
                 message: format!("non-finite value in frame {} track {}", r.frame, r.track_id),
             });
         }
-        text.push_str(&format_result_line(r));
+        push_result_line(&mut text, r);
         text.push('\n');
     }
     let mut file = PartialFile::create(&path)?;

@@ -75,7 +75,7 @@ pub struct SweepArgs {
 fn as_results_labels(results: &[TrackResult], name: &Path) -> Result<Vec<Label>, CliError> {
     let mut text = String::with_capacity(results.len() * 160);
     for r in results {
-        text.push_str(&kitti::format_result_line(r));
+        kitti::push_result_line(&mut text, r);
         text.push('\n');
     }
     Ok(kitti::parse_label_lines(&text, name, true)?)
