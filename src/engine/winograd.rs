@@ -3,7 +3,9 @@
 //! padding-1 3x3 convolutions: filters are transformed once at load time,
 //! input tiles and output tiles per channel, and the element-wise stage is
 //! one GEMM per tile element. F(2x2) needs 16 multiplies for 4 outputs
-//! (direct: 36), F(4x4) 36 for 16 (direct: 144).
+//! (direct: 36), F(3x3) 25 for 9 (direct: 81), F(4x4) 36 for 16 (direct:
+//! 144); which one needs the fewest for a map depends on how its side
+//! divides into tiles ([`Variant::fewest_multiplies`]).
 //!
 //! Layouts (all channel-planar, `T` tiles over every image of a batch):
 //! filters `[n*n][c_out][c_in]`, zero-padded input planes per channel,
@@ -28,6 +30,7 @@ const LANES: usize = 8;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Variant {
     F2x2,
+    F3x3,
     F4x4,
 }
 
@@ -99,6 +102,44 @@ impl Scheme<2, 4> for F2 {
     #[inline(always)]
     fn output([m0, m1, m2, m3]: [Lanes; 4]) -> [Lanes; 2] {
         [add(add(m0, m1), m2), sub(sub(m1, m2), m3)]
+    }
+}
+
+/// Interpolation points 0, 1, -1, 2 and infinity.
+struct F3;
+
+impl Scheme<3, 5> for F3 {
+    const G: [[f64; 3]; 5] = [
+        [1.0 / 2.0, 0.0, 0.0],
+        [-1.0 / 2.0, -1.0 / 2.0, -1.0 / 2.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 6.0, 1.0 / 3.0, 2.0 / 3.0],
+        [0.0, 0.0, 1.0],
+    ];
+
+    /// `B^T` rows `[2, -1, -2, 1, 0]`, `[0, -2, -1, 1, 0]`,
+    /// `[0, 2, -3, 1, 0]`, `[0, -1, 0, 1, 0]`, `[0, 2, -1, -2, 1]`.
+    #[inline(always)]
+    fn input([d0, d1, d2, d3, d4]: [Lanes; 5]) -> [Lanes; 5] {
+        let (d3_minus_d1, d3_minus_d2) = (sub(d3, d1), sub(d3, d2));
+        [
+            add(scale(2.0, sub(d0, d2)), d3_minus_d1),
+            sub(d3_minus_d2, scale(2.0, d1)),
+            add(d3_minus_d2, scale(2.0, sub(d1, d2))),
+            d3_minus_d1,
+            sub(sub(d4, d2), scale(2.0, d3_minus_d1)),
+        ]
+    }
+
+    /// `A^T` rows `[1, 1, 1, 1, 0]`, `[0, 1, -1, 2, 0]`, `[0, 1, 1, 4, 1]`.
+    #[inline(always)]
+    fn output([m0, m1, m2, m3, m4]: [Lanes; 5]) -> [Lanes; 3] {
+        let (sum12, diff12) = (add(m1, m2), sub(m1, m2));
+        [
+            add(add(m0, sum12), m3),
+            add(diff12, scale(2.0, m3)),
+            add(add(sum12, scale(4.0, m3)), m4),
+        ]
     }
 }
 
@@ -253,8 +294,22 @@ impl Variant {
     pub fn tile(self) -> usize {
         match self {
             Variant::F2x2 => 2,
+            Variant::F3x3 => 3,
             Variant::F4x4 => 4,
         }
+    }
+
+    /// The variant with the fewest multiplies per `height x width` map
+    /// (tiles times elements; on a tie the smaller tile, whose
+    /// transforms round less). F(4x4) wins where the side is a multiple
+    /// of 4 or one short of it, F(3x3) on 3x3 and 6x6 maps (25 products
+    /// a tile where F(4x4) computes 36 for outputs that mostly fall
+    /// outside the map), F(2x2) on maps of one or two pixels.
+    pub fn fewest_multiplies(height: usize, width: usize) -> Self {
+        [Variant::F2x2, Variant::F3x3, Variant::F4x4]
+            .into_iter()
+            .min_by_key(|&v| TileGrid::new(v, 1, height, width).tiles() * v.elements())
+            .unwrap_or(Variant::F4x4)
     }
 
     /// Elements `n * n` of a transformed tile.
@@ -267,6 +322,7 @@ impl Variant {
     pub fn filters(self, weight: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
         match self {
             Variant::F2x2 => transform_filters::<2, 4, F2>(weight, c_out, c_in),
+            Variant::F3x3 => transform_filters::<3, 5, F3>(weight, c_out, c_in),
             Variant::F4x4 => transform_filters::<4, 6, F4>(weight, c_out, c_in),
         }
     }
@@ -276,6 +332,7 @@ impl Variant {
     pub fn input_channel(self, padded: &[f32], grid: TileGrid, tiles: &mut [f32]) {
         match self {
             Variant::F2x2 => transform_input::<2, 4, F2>(padded, grid, tiles),
+            Variant::F3x3 => transform_input::<3, 5, F3>(padded, grid, tiles),
             Variant::F4x4 => transform_input::<4, 6, F4>(padded, grid, tiles),
         }
     }
@@ -298,6 +355,7 @@ impl Variant {
         };
         match self {
             Variant::F2x2 => transform_output::<2, 4, F2>(own, bias, grid, planes),
+            Variant::F3x3 => transform_output::<3, 5, F3>(own, bias, grid, planes),
             Variant::F4x4 => transform_output::<4, 6, F4>(own, bias, grid, planes),
         }
     }
@@ -550,7 +608,7 @@ mod tests {
     #[test]
     fn winograd_matches_direct_convolution() {
         let (c_in, c_out) = (5, 3);
-        for variant in [Variant::F2x2, Variant::F4x4] {
+        for variant in [Variant::F2x2, Variant::F3x3, Variant::F4x4] {
             for (h, w) in [(1, 1), (3, 3), (6, 7), (11, 9), (21, 21)] {
                 let x = values(c_in * h * w, 7);
                 let weight = values(c_out * c_in * 9, 11);
@@ -584,6 +642,26 @@ mod tests {
         }
     }
 
+    /// Multiplies per map counted by hand (tiles x elements): F(2x2) 16 a
+    /// tile, F(3x3) 25, F(4x4) 36.
+    #[test]
+    fn variant_with_fewest_multiplies() {
+        for (side, expected) in [
+            (1, Variant::F2x2),  // 16 / 25 / 36
+            (2, Variant::F2x2),  // 16 / 25 / 36
+            (3, Variant::F3x3),  // 64 / 25 / 36
+            (4, Variant::F4x4),  // 64 / 100 / 36
+            (6, Variant::F3x3),  // 144 / 100 / 144
+            (8, Variant::F4x4),  // 256 / 225 / 144
+            (11, Variant::F4x4), // 576 / 400 / 324
+            (21, Variant::F3x3), // 1936 / 1225 / 1296
+        ] {
+            assert_eq!(Variant::fewest_multiplies(side, side), expected, "{side}");
+        }
+        // 3 x 8: F(3x3) 3 x 25 = 75, F(4x4) 2 x 36 = 72, F(2x2) 8 x 16.
+        assert_eq!(Variant::fewest_multiplies(3, 8), Variant::F4x4);
+    }
+
     /// A tile's transforms do not depend on where it sits in a batch or in
     /// a lane group: two images transformed together give each image's own
     /// tiles bit for bit, and back again its own planes. (The products'
@@ -592,7 +670,7 @@ mod tests {
     #[test]
     fn transforms_of_a_batch_are_those_of_each_image() {
         let (h, w) = (11, 13);
-        for variant in [Variant::F2x2, Variant::F4x4] {
+        for variant in [Variant::F2x2, Variant::F3x3, Variant::F4x4] {
             let e = variant.elements();
             let images = [values(h * w, 1), values(h * w, 2)];
             let single = TileGrid::new(variant, 1, h, w);

@@ -147,7 +147,7 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
     }
 
     if params.has_prefix("appearance2d.backbone.") {
-        let backbone = ResNet::load(&mut params, "appearance2d.backbone")?;
+        let backbone = ResNet::load(&mut params, "appearance2d.backbone", CROP)?;
         let fc = Linear::load(
             &mut params,
             "appearance2d.fc",

@@ -19,14 +19,6 @@ use faer::MatMut;
 /// Input channels of the image crop (RGB).
 pub const IMAGE_CHANNELS: usize = 3;
 
-/// The Winograd variant of the stride-1 3x3 convolutions: F(4x4) needs
-/// 2.25x (3x3 maps) to 3.4x (11x11) fewer multiplies than direct, F(2x2)
-/// 1.3x to 2.25x; F(4x4) measured a little faster on ResNet-34 at 84x84
-/// and stays within the contract on every fixture (largest appearance2d
-/// error 5.8e-5 with the factored transforms, 1.6e-4 with the transforms
-/// applied as matrices; 6.3e-5 by im2col).
-const WINOGRAD: Variant = Variant::F4x4;
-
 /// Fewer tiles than this (a lone crop's 6x6 and 3x3 maps) go by im2col:
 /// the products would have fewer rows than one SIMD micro-kernel, and
 /// the transformed filters (4x the direct ones) would be read for too
@@ -58,10 +50,11 @@ const IMAGE_SPLIT_BELOW: usize = 4 * CHANNEL_CHUNK;
 enum Method {
     /// im2col (none for a pointwise stride-1 window) and one product.
     Im2col,
-    /// Winograd with the filters transformed at load time,
-    /// `[n*n][c_out][c_in]`, for batches of at least
-    /// [`WINOGRAD_MIN_TILES`] tiles; im2col on `kernel` below.
-    Winograd(Vec<f32>),
+    /// Winograd in the variant with the fewest multiplies on the map size
+    /// the model's crops give this convolution, with the filters
+    /// transformed at load time, `[n*n][c_out][c_in]`, for batches of at
+    /// least [`WINOGRAD_MIN_TILES`] tiles; im2col on `kernel` below.
+    Winograd(Variant, Vec<f32>),
 }
 
 /// A convolution with its BatchNorm folded in.
@@ -94,7 +87,7 @@ impl Conv {
         name: &str,
         norm: &str,
         geometry: (usize, usize, usize),
-        channels: usize,
+        (channels, (h, w)): (usize, (usize, usize)),
     ) -> Result<Self> {
         let (size, stride, padding) = geometry;
         let weight = params.tensor(
@@ -106,8 +99,9 @@ impl Conv {
         let patch = channels * size * size;
         let kernel = Linear::from_parts(weight.to_vec(), None, patch).fold(&scale, &shift);
         let method = if (size, stride, padding) == (3, 1, 1) {
-            let filters = WINOGRAD.filters(kernel.weight(), outputs, channels);
-            Method::Winograd(filters)
+            let variant = Variant::fewest_multiplies(h, w);
+            let filters = variant.filters(kernel.weight(), outputs, channels);
+            Method::Winograd(variant, filters)
         } else {
             Method::Im2col
         };
@@ -123,6 +117,11 @@ impl Conv {
 
     fn outputs(&self) -> usize {
         self.kernel.outputs()
+    }
+
+    /// The output map size for an `h x w` input.
+    fn output_size(&self, (h, w): (usize, usize)) -> (usize, usize) {
+        self.window(h, w).output().unwrap_or((0, 0))
     }
 
     fn window(&self, height: usize, width: usize) -> Window {
@@ -144,8 +143,8 @@ impl Conv {
         let (oh, ow) = window.output().unwrap_or((0, 0));
         let output = self.outputs() * oh * ow;
         let unfolded = match self.method {
-            Method::Winograd(_) => {
-                let tiles = WINOGRAD.elements() * TileGrid::new(WINOGRAD, 1, h, w).tiles();
+            Method::Winograd(variant, _) => {
+                let tiles = variant.elements() * TileGrid::new(variant, 1, h, w).tiles();
                 (self.channels * tiles).max(self.outputs() * tiles)
             }
             Method::Im2col => window.patch_len() * oh * ow,
@@ -172,10 +171,10 @@ impl Conv {
         let positions = planes.images * oh * ow;
         let y = grow(y, self.outputs() * positions);
         match &self.method {
-            Method::Winograd(filters)
-                if TileGrid::new(WINOGRAD, planes.images, h, w).tiles() >= WINOGRAD_MIN_TILES =>
+            &Method::Winograd(variant, ref filters)
+                if TileGrid::new(variant, planes.images, h, w).tiles() >= WINOGRAD_MIN_TILES =>
             {
-                self.winograd(filters, x, planes, (h, w), scratch, y)
+                self.winograd((variant, filters), x, planes, (h, w), scratch, y)
             }
             _ => {
                 let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
@@ -256,15 +255,15 @@ impl Conv {
     /// channel.
     fn winograd(
         &self,
-        filters: &[f32],
+        (variant, filters): (Variant, &[f32]),
         x: &[f32],
         planes: Planes,
         (h, w): (usize, usize),
         scratch: &mut ConvScratch,
         y: &mut [f32],
     ) {
-        let grid = TileGrid::new(WINOGRAD, planes.images, h, w);
-        let per_channel = WINOGRAD.elements() * grid.tiles();
+        let grid = TileGrid::new(variant, planes.images, h, w);
+        let per_channel = variant.elements() * grid.tiles();
         let (c_in, c_out) = (self.channels, self.outputs());
         let padded_len = grid.padded_len();
         let padded = grow(&mut scratch.padded, c_in * padded_len);
@@ -278,18 +277,18 @@ impl Conv {
         let padded = &*padded;
         // Transforms cost ~10 operations per value; products `c_in` per value.
         parallel::for_each_chunk(tiles, per_channel, 10 * per_channel, |c, out| {
-            WINOGRAD.input_channel(&padded[c * padded_len..(c + 1) * padded_len], grid, out)
+            variant.input_channel(&padded[c * padded_len..(c + 1) * padded_len], grid, out)
         });
         let block = c_out * grid.tiles();
         let tiles = &*tiles;
         parallel::for_each_chunk(products, block, block * c_in, |element, out| {
-            WINOGRAD.element_products(filters, (c_out, c_in), tiles, element, out)
+            variant.element_products(filters, (c_out, c_in), tiles, element, out)
         });
         let bias = self.kernel.bias().unwrap_or_default();
         let products = &*products;
         parallel::for_each_chunk(y, plane, 10 * per_channel, |c, out| {
             let bias = bias.get(c).copied().unwrap_or(0.0);
-            WINOGRAD.output_channel(products, (c, c_out), bias, grid, out)
+            variant.output_channel(products, (c, c_out), bias, grid, out)
         });
     }
 }
@@ -308,6 +307,17 @@ pub struct ResNet {
 const STEM: (usize, usize, usize) = (7, 2, 3);
 const POOL: (usize, usize, usize) = (3, 2, 1);
 
+fn pool_window(channels: usize, height: usize, width: usize) -> Window {
+    Window {
+        channels,
+        height,
+        width,
+        kernel: POOL.0,
+        stride: POOL.1,
+        padding: POOL.2,
+    }
+}
+
 /// Activation buffers of a batch of crops.
 #[derive(Default)]
 pub struct ResNetScratch {
@@ -319,15 +329,21 @@ pub struct ResNetScratch {
 }
 
 impl ResNet {
-    pub fn load(params: &mut Params, prefix: &str) -> Result<Self> {
+    /// Loads the network; `crop_size` is the side of the crops it will
+    /// mostly run (the model's `crop_size`), from which every
+    /// convolution's map size and so its Winograd variant follow. Crops of
+    /// another size run correctly, perhaps with more multiplies.
+    pub fn load(params: &mut Params, prefix: &str, crop_size: usize) -> Result<Self> {
         let stem = Conv::load(
             params,
             &format!("{prefix}.conv1"),
             &format!("{prefix}.bn1"),
             STEM,
-            IMAGE_CHANNELS,
+            (IMAGE_CHANNELS, (crop_size, crop_size)),
         )?;
         let mut channels = stem.outputs();
+        let (sh, sw) = stem.output_size((crop_size, crop_size));
+        let mut hw = pool_window(channels, sh, sw).output().unwrap_or((0, 0));
         let mut stages = Vec::new();
         while params.has(&format!(
             "{prefix}.layer{}.0.conv1.weight",
@@ -352,15 +368,16 @@ impl ResNet {
                     &format!("{name}.conv1"),
                     &format!("{name}.bn1"),
                     (3, stride, 1),
-                    channels,
+                    (channels, hw),
                 )?;
                 let width = conv1.outputs();
+                let mid = conv1.output_size(hw);
                 let conv2 = Conv::load(
                     params,
                     &format!("{name}.conv2"),
                     &format!("{name}.bn2"),
                     (3, 1, 1),
-                    width,
+                    (width, mid),
                 )?;
                 let downsample_name = format!("{name}.downsample.0");
                 // Only a stage's first block may change shape, so only it may
@@ -374,7 +391,7 @@ impl ResNet {
                             &downsample_name,
                             &norm,
                             (1, stride, 0),
-                            channels,
+                            (channels, hw),
                         )?)
                     } else {
                         None
@@ -397,6 +414,7 @@ impl ResNet {
                     });
                 }
                 channels = width;
+                hw = mid;
                 blocks.push(Block {
                     conv1,
                     conv2,
@@ -427,17 +445,6 @@ impl ResNet {
         self.stages.iter().map(Vec::len).collect()
     }
 
-    fn pool_window(&self, channels: usize, height: usize, width: usize) -> Window {
-        Window {
-            channels,
-            height,
-            width,
-            kernel: POOL.0,
-            stride: POOL.1,
-            padding: POOL.2,
-        }
-    }
-
     /// Runs `count` normalised CHW crops of `size x size` (one after the
     /// other in `crops`) and writes their pooled features
     /// (`[count][outputs]`). The crops go through every layer together, as
@@ -466,8 +473,7 @@ impl ResNet {
     /// which crops share a batch never depends on the thread count.
     pub fn batch_limit(&self, size: usize) -> usize {
         let (mut largest, (sh, sw)) = self.stem.floats_per_image((size, size));
-        let mut hw = self
-            .pool_window(self.stem.outputs(), sh, sw)
+        let mut hw = pool_window(self.stem.outputs(), sh, sw)
             .output()
             .unwrap_or((0, 0));
         for block in self.stages.iter().flatten() {
@@ -496,7 +502,7 @@ impl ResNet {
         let mut hw = self.stem.forward(crops, input, (size, size), conv, t);
         let channels = self.stem.outputs();
         let stem_len = channels * count * hw.0 * hw.1;
-        let pool = self.pool_window(channels, hw.0, hw.1);
+        let pool = pool_window(channels, hw.0, hw.1);
         let (ph, pw) = pool
             .output()
             .expect("every window pads by (k - 1) / 2, so any size >= 1 fits");
@@ -603,7 +609,7 @@ mod tests {
             .collect();
         let f = file(&refs);
         let mut params = Params::new(&f);
-        let net = ResNet::load(&mut params, "r").unwrap();
+        let net = ResNet::load(&mut params, "r", 8).unwrap();
         params.finish().unwrap();
         assert_eq!(net.layout(), vec![1]);
         // 8x8 red channel with value r*8+c; stride-2 stem picks even pixels

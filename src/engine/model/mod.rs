@@ -264,7 +264,7 @@ impl Model {
             None
         };
         let appearance2d = if params.has_prefix("appearance2d.") {
-            let backbone = ResNet::load(&mut params, "appearance2d.backbone")?;
+            let backbone = ResNet::load(&mut params, "appearance2d.backbone", config.crop_size)?;
             let fc = Linear::load(
                 &mut params,
                 "appearance2d.fc",
