@@ -56,8 +56,9 @@ fn bit_identical_at_one_two_and_four_threads() {
 /// The image branch splits every layer over the pool by fixed chunks of
 /// output channels (and, for batches, runs Winograd tiles): with stages
 /// 32..80 channels wide a lone crop's layers split into 2 to 5 products,
-/// and ten crops take the Winograd path in every stage; the bits stay the
-/// same at any thread count either way.
+/// and ten 64x64 crops take the Winograd path in the first three stages
+/// (the variants chosen for the default 84x84: F(3x3), F(4x4), F(3x3));
+/// the bits stay the same at any thread count either way.
 #[test]
 fn image_branch_split_over_threads_is_bit_identical() {
     let spec = Spec {

@@ -19,11 +19,15 @@ use faer::MatMut;
 /// Input channels of the image crop (RGB).
 pub const IMAGE_CHANNELS: usize = 3;
 
-/// Fewer tiles than this (a lone crop's 6x6 and 3x3 maps) go by im2col:
-/// the products would have fewer rows than one SIMD micro-kernel, and
-/// the transformed filters (4x the direct ones) would be read for too
-/// little work. Measured on one 84x84 crop (1 thread, loaded machine):
-/// 60 ms with this rule, 470 ms by Winograd everywhere.
+/// Fewer tiles than this (a lone crop's 11x11, 6x6 and 3x3 maps) go by
+/// im2col: the products would have fewer rows than one SIMD micro-kernel,
+/// and the transformed filters (2.8x to 4x the direct ones) would be read
+/// for too little work. Measured on one 84x84 crop (1 thread, loaded
+/// machine): 60 ms with this rule, 470 ms by Winograd everywhere. With the
+/// products turned around for few tiles (a row per output channel, the
+/// filters as faer's left-hand side; tried with F(3x3)), a lone crop's
+/// 6x6 layer still ran 1.7x slower than by im2col and 8 crops' 3x3 layer
+/// 1.5x slower.
 const WINOGRAD_MIN_TILES: usize = 16;
 
 /// Floats a buffer of a batch of crops may hold (32 MB): about 30 crops of
