@@ -93,7 +93,7 @@ fn shipped_models_reproduce_their_golden_cases() {
         assert!(failed.is_empty(), "{name}: {failed:?}");
         checked += 1;
     }
-    assert!(checked >= 3, "only {checked} shipped models");
+    assert!(checked >= 9, "only {checked} shipped models");
 }
 
 #[test]

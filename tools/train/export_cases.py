@@ -1,14 +1,25 @@
 """Golden cases from the shipped models: one real hold-out frame each.
 
-    python tools/train/export_cases.py [--names car_frame,car_instance,car_none]
+    python tools/train/export_cases.py [--names car_frame,car_instance,...]  (default: all nine)
 
 For weights/<name>.safetensors, runs the Python tracker (track.py) over the
 hold-out sequences and picks the first frame (sequence order 0000, 0005,
-0011) with M >= 3 tracklets, N >= 3 detections, at least one dropped and one
-kept detection (for car_none: any keep mask), at least two accepted matches,
-and safe margins: no score within 1e-3 of tau / score_threshold, no lambda
-within 1e-3 of lambda_threshold, no edge affinity within 1e-3 of
-affinity_threshold, no BEV distance within 1e-3 of edge_gate_m. The frame's
+0011) with M >= 3 tracklets, N >= 3 detections, at least one dropped and at
+least two kept detections (for the `none` files: any keep mask), at least
+two accepted matches, and safe margins: no score within 2e-3 of tau /
+score_threshold, no lambda within 2e-3 of lambda_threshold, no edge affinity
+within 2e-3 of affinity_threshold, no BEV distance within 2e-3 of
+edge_gate_m ("strict", the only rule for Car).
+
+Pedestrian and Cyclist frames hold few objects (fold 1 hold-out: at most 7
+detections a frame) and some of their tuned selections drop almost nothing
+(weights/README.md, "Golden cases"), so for these
+classes, when no hold-out frame meets a rule, the next rule of RULES is
+tried: first M >= 2 and N >= 2; then the dropped detection is no longer
+required (a selection that drops no detection in any hold-out frame meeting
+the other conditions), with M, N >= 3 before M, N >= 2. The matches and the
+margins are never relaxed. CASES.json records the rule each case met. The
+frame's
 inputs are exactly what the tracker fed the network (tracklet histories =
 boxes of the detections it associated). The case is written with
 tools/reference/export.py to fixtures/shipped/<name>.case.safetensors; the
@@ -38,15 +49,28 @@ import track  # noqa: E402
 
 MARGIN = 1e-3
 
+# (name, min tracklets M, min detections N, a dropped detection required),
+# strictest first; Car uses only the first (see the docstring)
+RULES = (("strict", 3, 3, True),
+         ("M>=2,N>=2", 2, 2, True),
+         ("no drop", 3, 3, False),
+         ("M>=2,N>=2,no drop", 2, 2, False))
+RELAXED_CLASSES = ("Pedestrian", "Cyclist")
+
+
+def rules_for(cls: str):
+    return RULES if cls in RELAXED_CLASSES else RULES[:1]
+
 
 class Found(Exception):
     pass
 
 
-def ok_frame(model: M.AutoSelectMOT, fr, inp, out, keep, need_drop: bool) -> bool:
+def ok_frame(model: M.AutoSelectMOT, fr, inp, out, keep, need_drop: bool, min_m: int = 3,
+             min_n: int = 3) -> bool:
     tr = model.tracker
     m, n = inp["trk.len"].shape[0], inp["det.box3d"].shape[0]
-    if m < 3 or n < 3 or keep.sum() < 2:
+    if m < min_m or n < min_n or keep.sum() < 2:
         return False
     if need_drop and keep.all():
         return False
@@ -78,16 +102,22 @@ def export_one(name: str, root: str):
     model = M.from_state_dict(sd, md)
     found = {}
 
-    def cb(fr, inp, out, keep):
-        if ok_frame(model, fr, inp, out, keep, md["selection"] != "none"):
-            found.update(seq=fr.seq, frame=fr.frame, inp={k: v.clone() for k, v in inp.items()})
-            raise Found
+    for rule, min_m, min_n, drop in rules_for(md["class"]):
+        need_drop = drop and md["selection"] != "none"
 
-    for seq in D.HELDOUT:
-        frames = D.load(md["class"], [seq], int(md["history"]))
-        try:
-            track.run_sequence(model, frames, on_frame=cb)
-        except Found:
+        def cb(fr, inp, out, keep):
+            if ok_frame(model, fr, inp, out, keep, need_drop, min_m, min_n):
+                found.update(seq=fr.seq, frame=fr.frame, rule=rule,
+                             inp={k: v.clone() for k, v in inp.items()})
+                raise Found
+
+        for seq in D.HELDOUT:
+            frames = D.load(md["class"], [seq], int(md["history"]))
+            try:
+                track.run_sequence(model, frames, on_frame=cb)
+            except Found:
+                break
+        if found:
             break
     assert found, f"{name}: no frame satisfies the constraints"
     case = os.path.join(root, "fixtures", "shipped", f"{name}.case.safetensors")
@@ -98,14 +128,15 @@ def export_one(name: str, root: str):
         assert filecmp.cmp(tmpw, wpath, shallow=False), f"{name}: re-exported weights differ from {wpath}"
     info = {"seq": found["seq"], "frame": found["frame"], "M": int(found["inp"]["trk.len"].shape[0]),
             "N": int(found["inp"]["det.box3d"].shape[0]), "keep": out["out.keep"].tolist(),
-            "match": out["out.match"].tolist()}
+            "match": out["out.match"].tolist(), "rule": found["rule"]}
     print(name, json.dumps(info))
     return info
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--names", default="car_frame,car_instance,car_none")
+    ap.add_argument("--names", default=",".join(f"{c}_{s}" for c in ("car", "pedestrian", "cyclist")
+                                                 for s in ("frame", "instance", "none")))
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.use_deterministic_algorithms(True)

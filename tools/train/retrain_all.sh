@@ -3,7 +3,11 @@
 # cases of fixtures/shipped/. Run from the repository root:
 #     sh tools/train/retrain_all.sh
 # One training per class writes its frame, instance and none files; same
-# seed -> byte-identical weights (see weights/README.md).
+# seed -> byte-identical weights on the same CPU family (see
+# weights/README.md). Pedestrian and Cyclist: the card's recipe
+# (tracklet-blind selection training, the other class's frames pooled in).
 set -e
 python tools/train/train.py --class Car --seed 0 --out-dir weights
-python tools/train/export_cases.py --names car_frame,car_instance,car_none
+python tools/train/train.py --class Pedestrian --seed 0 --sel-blind 0.5 --pool Cyclist --out-dir weights
+python tools/train/train.py --class Cyclist --seed 0 --sel-blind 0.5 --pool Pedestrian --out-dir weights
+python tools/train/export_cases.py   # all nine cases
