@@ -99,10 +99,11 @@ def track_kitti(
     The same run and the same files as ``autoselect track --data DATA
     --seqmap SEQMAP --class CLS --tracker TRACKER --out OUT``: ``seqmap``
     ``None`` is ``DATA/splits/train.seqmap``; ``weights`` ``None`` is
-    ``default_weights(cls)``
-    (``weights/<class>_instance.safetensors``, relative to the working
-    directory) for the learned tracker; ``dump_selection`` and ``record``
-    as ``--dump-selection`` and ``--record``; ``sequences`` restricts the
+    ``default_weights(cls)`` (``weights/car_instance.safetensors`` for
+    Car, ``weights/<class>_none.safetensors`` for Pedestrian and Cyclist,
+    relative to the working directory) for the learned tracker;
+    ``dump_selection`` and ``record`` as ``--dump-selection`` and
+    ``--record``; ``sequences`` restricts the
     run to those names of the seqmap. Keyword ``overrides`` are the CLI's
     flags (``min_hits``, ``max_age``, ``history``, ``lambda_threshold``,
     ``edge_gate_m``, ``affinity_threshold``, ``score_threshold``,

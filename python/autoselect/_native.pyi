@@ -107,7 +107,8 @@ class Tracker:
 def read_calib(path: _Path) -> Calib: ...
 def read_seqmap(path: _Path) -> List[Tuple[str, int]]: ...
 def default_weights(cls: str) -> str:
-    """weights/<class>_instance.safetensors: the learned tracker's weights when none are given."""
+    """The learned tracker's weights when none are given: weights/car_instance.safetensors for Car,
+    weights/<class>_none.safetensors for Pedestrian and Cyclist."""
 def verify(weights: _Path, case: _Path) -> Dict[str, Any]:
     """{"outputs": [{"name", "shape", "max_abs_error", "tolerance", "passed"}], "passed": bool}"""
 def evaluate(

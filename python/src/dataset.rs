@@ -109,8 +109,10 @@ pub(crate) fn read_seqmap(path: PathBuf) -> PyResult<Vec<(String, u32)>> {
 /// default_weights(cls) -> str
 ///
 /// The weights `track_kitti` and `autoselect track` use for the learned
-/// tracker when none are given: `weights/<class>_instance.safetensors`,
-/// relative to the working directory.
+/// tracker when none are given, relative to the working directory:
+/// `weights/car_instance.safetensors` for Car,
+/// `weights/<class>_none.safetensors` for Pedestrian and Cyclist (the
+/// engine's `kitti::runner::default_weights`).
 #[pyfunction]
 pub(crate) fn default_weights(cls: &str) -> PyResult<String> {
     Ok(kitti::runner::default_weights(parse_class(cls)?)

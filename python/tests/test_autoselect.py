@@ -147,7 +147,9 @@ def test_evaluate_equals_eval_json(data, seqmap, tmp_path):
 
 
 def test_verify_shipped_cases():
-    for name in ["car_frame", "car_instance", "car_none"]:
+    names = [p.name[: -len(".safetensors")] for p in sorted(WEIGHTS.glob("*.safetensors"))]
+    assert len(names) >= 9, names
+    for name in names:
         report = autoselect.verify(WEIGHTS / f"{name}.safetensors",
                                    ROOT / "fixtures" / "shipped" / f"{name}.case.safetensors")
         assert report["passed"] is True
@@ -166,6 +168,17 @@ def test_verify_reports_a_mismatch():
     except autoselect.AutoselectError:
         return
     assert report["passed"] is False
+
+
+def test_default_weights_per_class():
+    # The engine's per-class default: a shipped file of that class, named
+    # <class>_<selection> after its own metadata.
+    for cls in ["Car", "Pedestrian", "Cyclist"]:
+        path = ROOT / autoselect.default_weights(cls)
+        model = autoselect.Model(path)
+        assert model.class_name == cls
+        assert path.name == f"{cls.lower()}_{model.selection}.safetensors"
+        assert Path(autoselect.default_weights(cls)).parts[0] == "weights"
 
 
 def test_model_metadata(data):

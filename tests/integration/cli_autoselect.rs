@@ -342,3 +342,112 @@ fn sequences_tracked_at_once_write_what_one_after_the_other_writes() {
     assert_eq!(std::fs::read(res.join("0003.txt")).unwrap(), one[0]);
     assert!(!res.join("0017.txt").exists());
 }
+
+/// The rows of the model card's first table (`weights/README.md`) that mark
+/// a file as the **default**: (file name, class column).
+fn card_defaults() -> Vec<(String, String)> {
+    let card =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/README.md"))
+            .unwrap();
+    let table: Vec<&str> = card
+        .lines()
+        .skip_while(|l| !l.starts_with("| file |"))
+        .take_while(|l| l.starts_with('|'))
+        .collect();
+    assert!(table.len() > 2, "the model card's first table is missing");
+    table
+        .iter()
+        .filter(|row| row.contains("**default**"))
+        .map(|row| {
+            let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+            let file = cells[1].split('`').nth(1).expect("a `file` cell");
+            (file.to_string(), cells[2].to_string())
+        })
+        .collect()
+}
+
+/// Every class's default learned model (`default_weights`) is a shipped
+/// file whose metadata names that class and [`default_selection`], whose
+/// name follows from that metadata (`<class>_<selection>`), and which is
+/// the one file of its class the model card marks as the default.
+#[test]
+fn default_weights_per_class_are_the_shipped_files_the_card_names() {
+    use autoselect::kitti::runner::{default_selection, default_weights};
+    use autoselect::sensor::ObjectClass;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let card = card_defaults();
+    for class in ObjectClass::ALL {
+        let rel = default_weights(class);
+        let path = root.join(&rel);
+        assert!(
+            path.is_file(),
+            "{class:?}: {} is not shipped",
+            rel.display()
+        );
+        let model = autoselect::Model::load(&path).unwrap();
+        assert_eq!(model.class(), class.kitti_name(), "{}", rel.display());
+        assert_eq!(model.selection_kind(), default_selection(class));
+        let named = format!(
+            "{}_{}.safetensors",
+            model.class().to_ascii_lowercase(),
+            model.selection_kind().name()
+        );
+        assert_eq!(rel, Path::new("weights").join(&named));
+        let marked: Vec<&str> = card
+            .iter()
+            .filter(|(_, c)| c == class.kitti_name())
+            .map(|(f, _)| f.as_str())
+            .collect();
+        assert_eq!(
+            marked,
+            [named.as_str()],
+            "{class:?}: the card's default rows"
+        );
+    }
+}
+
+/// `track --tracker autoselect` without `--weights`, run from the
+/// repository root, tracks with `default_weights(class)`: the same files as
+/// with that path given, for a class whose default is not the instance file.
+#[test]
+fn track_without_weights_uses_the_class_default() {
+    use autoselect::kitti::runner::default_weights;
+    use autoselect::sensor::ObjectClass;
+    let Some(data) = common::kitti_root() else {
+        return;
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scratch = Scratch::new();
+    let dir = scratch.dir();
+    let seqmap = dir.join("one.seqmap");
+    std::fs::write(&seqmap, "0000 empty 000000 000154\n").unwrap();
+    let class = ObjectClass::Pedestrian;
+    let run = |name: &str, extra: &[&str]| -> String {
+        let out = dir.join(name);
+        let mut args = vec![
+            "track",
+            "--data",
+            s(&data),
+            "--seqmap",
+            s(&seqmap),
+            "--class",
+            class.kitti_name(),
+            "--tracker",
+            "autoselect",
+            "--out",
+            s(&out),
+        ];
+        args.extend_from_slice(extra);
+        let o = run_in(Some(root), &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(out.join("0000.txt")).unwrap()
+    };
+    let default = root.join(default_weights(class));
+    let implicit = run("implicit", &[]);
+    assert!(!implicit.is_empty(), "no tracks in 0000");
+    assert_eq!(implicit, run("explicit", &["--weights", s(&default)]));
+    let instance = root.join("weights/pedestrian_instance.safetensors");
+    if default != instance {
+        assert_ne!(implicit, run("instance", &["--weights", s(&instance)]));
+    }
+}

@@ -22,7 +22,7 @@ use autoselect::kitti::runner::{
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Weights of the AutoSelect tracker (the default model of `track`).
+    /// Weights of the AutoSelect tracker (the default Car model of `track`).
     #[arg(long, default_value_os_t = default_weights(ObjectClass::Car))]
     pub weights: PathBuf,
     /// Weights of the same tracker without selection (skipped when absent).

@@ -34,8 +34,10 @@ pub struct TrackArgs {
     /// instance selection ignore it, as the model contract says).
     #[arg(long, allow_hyphen_values = true)]
     pub score_threshold: Option<f32>,
-    /// Weights file of a learned tracker (autoselect; default
-    /// weights/<class>_instance.safetensors when present). Refused by kalman.
+    /// Weights file of a learned tracker (autoselect; default, when
+    /// present: weights/car_instance.safetensors for Car,
+    /// weights/<class>_none.safetensors for Pedestrian and Cyclist, the
+    /// model card's defaults). Refused by kalman.
     #[arg(long)]
     pub weights: Option<PathBuf>,
     /// Write the learned selection of every detection to this CSV file:

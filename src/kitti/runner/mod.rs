@@ -25,8 +25,8 @@ use thiserror::Error;
 mod trackers;
 
 pub use trackers::{
-    default_weights, FrameTracker, ReportArg, SequenceFrame, StepError, TrackerFlags, TrackerKind,
-    TrackerOptions,
+    default_selection, default_weights, FrameTracker, ReportArg, SequenceFrame, StepError,
+    TrackerFlags, TrackerKind, TrackerOptions,
 };
 
 use crate::kitti::eval::selection::SELECTION_DUMP_HEADER;

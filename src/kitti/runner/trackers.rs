@@ -10,6 +10,7 @@ use thiserror::Error;
 use super::{DataLayout, RunError};
 use crate::config::{ConfigOverrides, ReportScore, SelectionGates};
 use crate::engine::model::Branch;
+use crate::engine::selection::SelectionKind;
 use crate::kitti::{self, Detection, KittiError, TrackResult};
 use crate::sensor::{Calib, Image, ObjectClass, RgbImage};
 use crate::session::{Session, Weights};
@@ -196,14 +197,38 @@ fn spelled<T>(
     .transpose()
 }
 
+/// The selection of the shipped model a learned tracker of `class` uses
+/// without `--weights` (held-out numbers in weights/README.md):
+///
+/// - Car: instance (lambda reported as the track score), the shipped model
+///   that beats the Kalman baseline on the held-out sequences of both folds.
+/// - Pedestrian, Cyclist: none. None of the learned files beats Kalman
+///   overall (they tie its sAMOTA at IoU 0.25 on fold 1 and fall far below
+///   it for Pedestrian on fold 2: for these classes Kalman remains the
+///   better tracker). Among the three, `none` has the best MOTA over all
+///   tracks (no score threshold, what a run without the evaluator's oracle
+///   threshold reports) at IoU 0.25 on both folds' held-out sequences, no
+///   id switches, and sAMOTA at IoU 0.25 / 0.5 at most 0.09 point below the
+///   best learned file's (default evaluator; at IoU 0.7 on fold 1
+///   Pedestrian 6.57 against the instance file's 7.92). The instance file,
+///   Car's choice, has the worst MOTA over all tracks of the three at
+///   every IoU on both folds, and 402 id switches on fold 2 Pedestrian.
+pub fn default_selection(class: ObjectClass) -> SelectionKind {
+    match class {
+        ObjectClass::Car => SelectionKind::Instance,
+        ObjectClass::Pedestrian | ObjectClass::Cyclist => SelectionKind::None,
+    }
+}
+
 /// The weights a learned tracker of `class` uses without `--weights`:
-/// `weights/<class>_instance.safetensors` (lower case), when that file
-/// exists: the instance-level selector reporting lambda, the shipped model
-/// that beats the Kalman baseline on held-out data (weights/README.md).
+/// `weights/<class>_<selection>.safetensors` (lower case; the selection of
+/// [`default_selection`]: `car_instance`, `pedestrian_none`,
+/// `cyclist_none`), when that file exists.
 pub fn default_weights(class: ObjectClass) -> PathBuf {
     PathBuf::from("weights").join(format!(
-        "{}_instance.safetensors",
-        class.kitti_name().to_ascii_lowercase()
+        "{}_{}.safetensors",
+        class.kitti_name().to_ascii_lowercase(),
+        default_selection(class).name()
     ))
 }
 
