@@ -64,6 +64,28 @@ pub fn kitti_root() -> Option<std::path::PathBuf> {
     None
 }
 
+/// `autoselect track` over `seqmap` of `data` for `class`, results into
+/// `out`; callers append the tracker and their own flags.
+pub fn track_args<'a>(
+    data: &'a std::path::Path,
+    seqmap: &'a std::path::Path,
+    class: &'a str,
+    out: &'a std::path::Path,
+) -> Vec<&'a str> {
+    let text = |p: &'a std::path::Path| p.to_str().expect("test paths are UTF-8");
+    vec![
+        "track",
+        "--data",
+        text(data),
+        "--seqmap",
+        text(seqmap),
+        "--class",
+        class,
+        "--out",
+        text(out),
+    ]
+}
+
 /// A fresh temporary directory, removed with everything in it when the
 /// value drops, so test runs leave nothing behind in the system's temp dir.
 pub struct Scratch(tempfile::TempDir);

@@ -53,19 +53,9 @@ fn track_eval_json_and_sweep_agree() {
     )
     .unwrap();
     let res = dir.join("res");
-    let o = run(&[
-        "track",
-        "--data",
-        s(&data),
-        "--seqmap",
-        s(&seqmap),
-        "--class",
-        "Car",
-        "--tracker",
-        "kalman",
-        "--out",
-        s(&res),
-    ]);
+    let mut args = crate::common::track_args(&data, &seqmap, "Car", &res);
+    args.extend(["--tracker", "kalman"]);
+    let o = run(&args);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("frames/s"), "{}", stdout(&o));
     for seq in ["0000", "0003"] {
@@ -203,17 +193,7 @@ fn malformed_input_fails_naming_file_and_line_and_keeps_earlier_results() {
     )
     .unwrap();
     let out = dir.join("res");
-    let o = run(&[
-        "track",
-        "--data",
-        s(&d),
-        "--seqmap",
-        s(&seqmap),
-        "--class",
-        "Car",
-        "--out",
-        s(&out),
-    ]);
+    let o = run(&crate::common::track_args(&d, &seqmap, "Car", &out));
     assert!(!o.status.success());
     let err = stderr(&o);
     assert!(err.contains("0003.txt:5: field 7 (score)"), "{err}");
@@ -269,19 +249,8 @@ fn kalman_reports_raw_or_filtered_boxes() {
     }
     let unmatched = |report: &[&str]| -> (usize, usize) {
         let res = dir.join(format!("res{}", report.len()));
-        let mut args = vec![
-            "track",
-            "--data",
-            s(&data),
-            "--seqmap",
-            s(&seqmap),
-            "--class",
-            "Car",
-            "--tracker",
-            "kalman",
-            "--out",
-            s(&res),
-        ];
+        let mut args = crate::common::track_args(&data, &seqmap, "Car", &res);
+        args.extend(["--tracker", "kalman"]);
         args.extend_from_slice(report);
         let o = run(&args);
         assert!(o.status.success(), "{}", stderr(&o));

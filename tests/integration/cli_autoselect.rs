@@ -35,21 +35,8 @@ fn track_autoselect(data: &Path, seqmap: &Path, out: &Path, extra: &[&str]) -> O
 }
 
 fn track_with(model: &Path, data: &Path, seqmap: &Path, out: &Path, extra: &[&str]) -> Output {
-    let mut args = vec![
-        "track",
-        "--data",
-        s(data),
-        "--seqmap",
-        s(seqmap),
-        "--class",
-        "Car",
-        "--tracker",
-        "autoselect",
-        "--weights",
-        s(model),
-        "--out",
-        s(out),
-    ];
+    let mut args = crate::common::track_args(data, seqmap, "Car", out);
+    args.extend(["--tracker", "autoselect", "--weights", s(model)]);
     args.extend_from_slice(extra);
     run_in(None, &args)
 }
@@ -424,19 +411,8 @@ fn track_without_weights_uses_the_class_default() {
     let class = ObjectClass::Pedestrian;
     let run = |name: &str, extra: &[&str]| -> String {
         let out = dir.join(name);
-        let mut args = vec![
-            "track",
-            "--data",
-            s(&data),
-            "--seqmap",
-            s(&seqmap),
-            "--class",
-            class.kitti_name(),
-            "--tracker",
-            "autoselect",
-            "--out",
-            s(&out),
-        ];
+        let mut args = crate::common::track_args(&data, &seqmap, class.kitti_name(), &out);
+        args.extend(["--tracker", "autoselect"]);
         args.extend_from_slice(extra);
         let o = run_in(Some(root), &args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -53,23 +53,15 @@ fn curve_csv_sums_to_the_report_and_every_figure_is_drawn() {
     std::fs::write(&seqmap, "0000 empty 000000 000154\n").unwrap();
     // The dump's directory does not exist yet: track makes it.
     let (res, dump) = (scratch.join("res"), scratch.join("new/selection.csv"));
-    ok(&run(&[
-        "track",
-        "--data",
-        s(&data),
-        "--seqmap",
-        s(&seqmap),
-        "--class",
-        "Car",
+    let mut track = crate::common::track_args(&data, &seqmap, "Car", &res);
+    track.extend([
         "--tracker",
         "autoselect",
         "--weights",
         "weights/car_frame.safetensors",
-        "--out",
-        s(&res),
-        "--dump-selection",
-        s(&dump),
-    ]));
+    ]);
+    track.extend(["--dump-selection", s(&dump)]);
+    ok(&run(&track));
     let (json, curve) = (scratch.join("m.json"), scratch.join("curve.csv"));
     ok(&run(&[
         "eval",

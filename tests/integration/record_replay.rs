@@ -319,19 +319,8 @@ fn track_record_on_kitti_replays_identically() {
     let out = scratch.join("results");
     let w = weights();
     let track = |tracker: &[&str]| {
-        let mut args = vec![
-            "track",
-            "--data",
-            data.to_str().unwrap(),
-            "--seqmap",
-            seqmap.to_str().unwrap(),
-            "--class",
-            "Car",
-            "--out",
-            out.to_str().unwrap(),
-            "--record",
-            base.to_str().unwrap(),
-        ];
+        let mut args = crate::common::track_args(&data, &seqmap, "Car", &out);
+        args.extend(["--record", base.to_str().unwrap()]);
         args.extend_from_slice(tracker);
         autoselect(&args)
     };
