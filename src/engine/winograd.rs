@@ -301,10 +301,10 @@ impl Variant {
 
     /// The variant with the fewest multiplies per `height x width` map
     /// (tiles times elements; on a tie the smaller tile, whose
-    /// transforms round less). F(4x4) wins where the side is a multiple
-    /// of 4 or one short of it, F(3x3) on 3x3 and 6x6 maps (25 products
-    /// a tile where F(4x4) computes 36 for outputs that mostly fall
-    /// outside the map), F(2x2) on maps of one or two pixels.
+    /// transforms round less). It depends on how the sides divide into
+    /// tiles: on ResNet-34's maps at 84x84, F(3x3) on 21, 6 and 3 (where
+    /// F(4x4)'s tiles would reach past the map, to 24, 8 and 4) and
+    /// F(4x4) on 11; F(2x2) only on maps of one or two pixels.
     pub fn fewest_multiplies(height: usize, width: usize) -> Self {
         [Variant::F2x2, Variant::F3x3, Variant::F4x4]
             .into_iter()
