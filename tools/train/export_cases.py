@@ -47,7 +47,7 @@ import export as E  # noqa: E402
 import model as M  # noqa: E402
 import track  # noqa: E402
 
-MARGIN = 1e-3
+MARGIN = 2e-3  # how far every thresholded value must be from its threshold
 
 # (name, min tracklets M, min detections N, a dropped detection required),
 # strictest first; Car uses only the first (see the docstring)
@@ -75,19 +75,19 @@ def ok_frame(model: M.AutoSelectMOT, fr, inp, out, keep, need_drop: bool, min_m:
     if need_drop and keep.all():
         return False
     s = inp["det.box3d"][:, 7]
-    if "out.tau" in out and bool(((s - out["out.tau"]).abs() < 2 * MARGIN).any()):
+    if "out.tau" in out and bool(((s - out["out.tau"]).abs() < MARGIN).any()):
         return False
-    if "out.lambda" in out and bool(((out["out.lambda"] - np.float32(tr.lambda_threshold)).abs() < 2 * MARGIN).any()):
+    if "out.lambda" in out and bool(((out["out.lambda"] - np.float32(tr.lambda_threshold)).abs() < MARGIN).any()):
         return False
     if model.cfg.selection == "none" and tr.score_threshold is not None and \
-            bool(((s - np.float32(tr.score_threshold)).abs() < 2 * MARGIN).any()):
+            bool(((s - np.float32(tr.score_threshold)).abs() < MARGIN).any()):
         return False
     edges = model.debug["edges"]
     a = out["out.affinity"]
-    if bool(((a - np.float32(tr.affinity_threshold)).abs()[edges] < 2 * MARGIN).any()):
+    if bool(((a - np.float32(tr.affinity_threshold)).abs()[edges] < MARGIN).any()):
         return False
     _, dist = model.gate(inp["trk.box3d"], inp["trk.len"], inp["det.box3d"])
-    if tr.edge_gate_m is not None and bool(((dist - np.float32(tr.edge_gate_m)).abs() < 2 * MARGIN).any()):
+    if tr.edge_gate_m is not None and bool(((dist - np.float32(tr.edge_gate_m)).abs() < MARGIN).any()):
         return False
     return out["out.match"].shape[0] >= 2
 
