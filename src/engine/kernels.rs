@@ -46,24 +46,10 @@ fn fill_rows_with_bias(y: &mut [f32], b: Option<&[f32]>, out: usize) -> Accum {
 }
 
 /// Channel-planar product: `y[c_out][p] = b[c_out] + sum_k w[c_out, k] * x[k][p]`
-/// for `positions` positions, where `x` holds `k` planes and `y` `c_out`
-/// planes of `positions` values each (CHW with HW flattened). This is a 1x1
-/// convolution, and the GEMM of a convolution after im2col.
-pub fn planar_product(w: &[f32], b: Option<&[f32]>, x: &[f32], positions: usize, y: &mut [f32]) {
-    if positions == 0 || y.is_empty() {
-        return;
-    }
-    let c_out = y.len() / positions;
-    planar_product_into(
-        w,
-        b,
-        x,
-        MatMut::from_column_major_slice_mut(y, positions, c_out),
-    );
-}
-
-/// [`planar_product`] into `y`, a `positions x c_out` column-major view
-/// (column `c` is output plane `c`, possibly a row block of longer planes).
+/// for `positions` positions, where `x` holds `k` planes and `y` is a
+/// `positions x c_out` column-major view (column `c` is output plane `c`,
+/// possibly a row block of longer planes). This is a 1x1 convolution, and
+/// the GEMM of a convolution after im2col.
 pub fn planar_product_into(w: &[f32], b: Option<&[f32]>, x: &[f32], mut y: MatMut<'_, f32>) {
     let (positions, c_out) = (y.nrows(), y.ncols());
     if positions == 0 || c_out == 0 {
@@ -177,7 +163,7 @@ impl Planes {
 /// Writes plane `index` (one (channel, kernel row, kernel column) of
 /// [`Window::patch_len`]) of the im2col matrix of a batch: `images *
 /// out_h * out_w` values, image after image, zero where the window leaves
-/// the image. Followed by one [`planar_product`], the planes make a
+/// the image. Followed by one [`planar_product_into`], the planes make a
 /// convolution of every image at once.
 pub fn im2col_plane(
     x: &[f32],
@@ -267,6 +253,17 @@ pub fn mean_planes(x: &[f32], positions: usize, y: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`planar_product_into`] of whole planes `y[c_out][positions]`.
+    fn planar_product(w: &[f32], b: Option<&[f32]>, x: &[f32], positions: usize, y: &mut [f32]) {
+        let c_out = y.len() / positions;
+        planar_product_into(
+            w,
+            b,
+            x,
+            MatMut::from_column_major_slice_mut(y, positions, c_out),
+        );
+    }
 
     #[test]
     fn linear_matches_hand_computation() {

@@ -10,6 +10,7 @@ pub mod kernels;
 pub mod layers;
 pub mod matching;
 pub mod model;
+pub mod packed;
 pub mod parallel;
 pub mod selection;
 pub mod synthetic;

@@ -10,6 +10,7 @@
 
 use super::{grow, Linear, Params};
 use crate::engine::kernels::{self, Planes, Window};
+use crate::engine::packed::{self, PackedFilters};
 use crate::engine::parallel;
 use crate::engine::winograd::{TileGrid, Variant};
 use crate::error::{Error, Result};
@@ -34,11 +35,11 @@ const WINOGRAD_MIN_TILES: usize = 16;
 /// 84 x 84 through ResNet-34, one crop at the widest and largest limits.
 const BATCH_FLOATS: usize = 1 << 23;
 
-/// Output channels per parallel task of an im2col convolution's product.
-/// Fixed, so the products' shapes, and so their bits, do not depend on the
-/// thread count. 32 rather than 16: the narrower products ran the stem
-/// and the strided convolutions about 1.7x slower.
-const CHANNEL_CHUNK: usize = 32;
+/// Output channels per parallel task of an im2col convolution's product
+/// (two of `packed`'s blocks). 32 rather than 16: with faer's products
+/// the narrower tasks ran the stem and the strided convolutions about
+/// 1.7x slower.
+const CHANNEL_CHUNK: usize = 2 * packed::BLOCK;
 
 /// Output channels below which an im2col convolution (the stem) runs image
 /// by image rather than in chunks of channels (fewer than four chunks):
@@ -61,10 +62,20 @@ enum Method {
     Winograd(Variant, Vec<f32>),
 }
 
+/// The filters of a convolution's im2col product, `[c_out, c_in * k * k]`
+/// with the folded bias: as loaded for the image-by-image products on
+/// faer, or packed for the products by chunks of output channels.
+enum Filters {
+    ByImages(Linear),
+    ByChannels(PackedFilters),
+}
+
 /// A convolution with its BatchNorm folded in.
 struct Conv {
-    /// `[c_out, c_in * k * k]` with the folded bias.
-    kernel: Linear,
+    filters: Filters,
+    /// Folded, `[c_out]`.
+    bias: Vec<f32>,
+    outputs: usize,
     method: Method,
     channels: usize,
     size: usize,
@@ -81,6 +92,8 @@ struct ConvScratch {
     padded: Vec<f32>,
     /// Winograd products.
     products: Vec<f32>,
+    /// im2col planes (or input planes) packed for [`PackedFilters::product`].
+    packed: Vec<f32>,
 }
 
 impl Conv {
@@ -109,8 +122,16 @@ impl Conv {
         } else {
             Method::Im2col
         };
+        let bias = kernel.bias().unwrap_or_default().to_vec();
+        let filters = if outputs < IMAGE_SPLIT_BELOW {
+            Filters::ByImages(kernel)
+        } else {
+            Filters::ByChannels(PackedFilters::new(kernel.weight(), Some(&bias), outputs))
+        };
         Ok(Conv {
-            kernel,
+            filters,
+            bias,
+            outputs,
             method,
             channels,
             size,
@@ -120,7 +141,7 @@ impl Conv {
     }
 
     fn outputs(&self) -> usize {
-        self.kernel.outputs()
+        self.outputs
     }
 
     /// The output map size for an `h x w` input.
@@ -180,78 +201,34 @@ impl Conv {
             {
                 self.winograd((variant, filters), x, planes, (h, w), scratch, y)
             }
-            _ => {
-                let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
-                if pointwise && planes == Planes::channel_major(planes.images, h * w) {
-                    self.product_by_channels(x, positions, y);
-                } else if self.outputs() < IMAGE_SPLIT_BELOW {
-                    self.im2col_by_images(x, planes, window, (oh, ow), &mut scratch.col, y);
-                } else {
-                    let col = grow(&mut scratch.col, window.patch_len() * positions);
-                    parallel::for_each_chunk(col, positions, positions, |index, plane| {
-                        kernels::im2col_plane(x, window, planes, (oh, ow), index, plane)
-                    });
-                    self.product_by_channels(col, positions, y);
+            _ => match &self.filters {
+                Filters::ByImages(filters) => {
+                    im2col_by_images(filters, x, planes, window, (oh, ow), &mut scratch.col, y)
                 }
-            }
+                Filters::ByChannels(filters) => {
+                    let k = window.patch_len();
+                    let groups = positions.div_ceil(packed::ROW);
+                    let packed = grow(&mut scratch.packed, groups * packed::ROW * k);
+                    let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
+                    let group_len = k * packed::ROW;
+                    if pointwise && planes == Planes::channel_major(planes.images, h * w) {
+                        parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
+                            packed::pack_group(x, positions, group, out)
+                        });
+                    } else {
+                        parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
+                            packed::im2col_group(x, window, planes, (oh, ow), group, out)
+                        });
+                    }
+                    let packed = &*packed;
+                    let chunk = CHANNEL_CHUNK * positions;
+                    parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
+                        filters.product(i * CHANNEL_CHUNK, packed, positions, y)
+                    });
+                }
+            },
         }
         (oh, ow)
-    }
-
-    /// `y = weight * input + bias` over `positions` columns of im2col
-    /// planes (or input planes), in fixed chunks of output channels.
-    fn product_by_channels(&self, input: &[f32], positions: usize, y: &mut [f32]) {
-        let (weight, bias) = (self.kernel.weight(), self.kernel.bias());
-        let k = weight.len() / self.outputs();
-        let chunk = CHANNEL_CHUNK * positions;
-        parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
-            let channels = i * CHANNEL_CHUNK..i * CHANNEL_CHUNK + y.len() / positions;
-            kernels::planar_product(
-                &weight[channels.start * k..channels.end * k],
-                bias.map(|b| &b[channels]),
-                input,
-                positions,
-                y,
-            )
-        });
-    }
-
-    /// im2col and product image by image, each image's planes and product
-    /// one task writing its rows of every output plane.
-    fn im2col_by_images(
-        &self,
-        x: &[f32],
-        planes: Planes,
-        window: Window,
-        (oh, ow): (usize, usize),
-        col: &mut Vec<f32>,
-        y: &mut [f32],
-    ) {
-        let per_image = oh * ow;
-        let positions = planes.images * per_image;
-        let k = window.patch_len();
-        let col = grow(col, k * positions);
-        let (weight, bias) = (self.kernel.weight(), self.kernel.bias());
-        let matrix = MatMut::from_column_major_slice_mut(y, positions, self.outputs());
-        let work = per_image * k * self.outputs();
-        let one = Planes {
-            images: 1,
-            ..planes
-        };
-        parallel::for_each_chunk_with_rows(
-            col,
-            k * per_image,
-            matrix,
-            per_image,
-            work,
-            |image, col, rows| {
-                let x = &x[image * planes.image_stride..];
-                for (index, plane) in col.chunks_exact_mut(per_image).enumerate() {
-                    kernels::im2col_plane(x, window, one, (oh, ow), index, plane);
-                }
-                kernels::planar_product_into(weight, bias, col, rows);
-            },
-        );
     }
 
     /// The stride-1 3x3 convolution by Winograd: input tiles per input
@@ -288,13 +265,51 @@ impl Conv {
         parallel::for_each_chunk(products, block, block * c_in, |element, out| {
             variant.element_products(filters, (c_out, c_in), tiles, element, out)
         });
-        let bias = self.kernel.bias().unwrap_or_default();
+        let bias = &self.bias;
         let products = &*products;
         parallel::for_each_chunk(y, plane, 10 * per_channel, |c, out| {
             let bias = bias.get(c).copied().unwrap_or(0.0);
             variant.output_channel(products, (c, c_out), bias, grid, out)
         });
     }
+}
+
+/// A convolution by im2col and products image by image, each image's
+/// planes and product one task writing its rows of every output plane.
+fn im2col_by_images(
+    filters: &Linear,
+    x: &[f32],
+    planes: Planes,
+    window: Window,
+    (oh, ow): (usize, usize),
+    col: &mut Vec<f32>,
+    y: &mut [f32],
+) {
+    let per_image = oh * ow;
+    let positions = planes.images * per_image;
+    let k = window.patch_len();
+    let col = grow(col, k * positions);
+    let (weight, bias) = (filters.weight(), filters.bias());
+    let matrix = MatMut::from_column_major_slice_mut(y, positions, filters.outputs());
+    let work = per_image * k * filters.outputs();
+    let one = Planes {
+        images: 1,
+        ..planes
+    };
+    parallel::for_each_chunk_with_rows(
+        col,
+        k * per_image,
+        matrix,
+        per_image,
+        work,
+        |image, col, rows| {
+            let x = &x[image * planes.image_stride..];
+            for (index, plane) in col.chunks_exact_mut(per_image).enumerate() {
+                kernels::im2col_plane(x, window, one, (oh, ow), index, plane);
+            }
+            kernels::planar_product_into(weight, bias, col, rows);
+        },
+    );
 }
 
 struct Block {
@@ -642,5 +657,73 @@ mod tests {
         // The stem's im2col planes, 3 x 7 x 7 x (4 x 4), are the largest
         // buffer of a crop.
         assert_eq!(net.batch_limit(8), BATCH_FLOATS / (147 * 16));
+    }
+
+    /// The convolutions whose products go by chunks of output channels
+    /// (at least [`IMAGE_SPLIT_BELOW`] outputs: packed filters, packed
+    /// im2col groups) against the definition summed in f64: a strided
+    /// 3x3, a pointwise 1x1 and a stride-1 3x3 on a map too small for
+    /// Winograd tiles, over two images with a channel tail past the last
+    /// whole block.
+    #[test]
+    fn convolutions_by_channel_chunks_match_the_definition() {
+        let (c_in, c_out, images, (h, w)) = (3, IMAGE_SPLIT_BELOW + 5, 2, (5, 4));
+        let x: Vec<f32> = (0..c_in * images * h * w)
+            .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
+            .collect();
+        for (size, stride, padding) in [(3, 2, 1), (1, 1, 0), (3, 1, 1)] {
+            let weight: Vec<f32> = (0..c_out * c_in * size * size)
+                .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
+                .collect();
+            let mut tensors = vec![("c.weight", vec![c_out, c_in, size, size], weight.clone())];
+            let norm = bn("n", c_out);
+            tensors.extend(
+                norm.iter()
+                    .map(|(n, s, v)| (n.as_str(), s.clone(), v.clone())),
+            );
+            let f = file(&tensors);
+            let mut params = Params::new(&f);
+            let conv = Conv::load(
+                &mut params,
+                "c",
+                "n",
+                (size, stride, padding),
+                (c_in, (h, w)),
+            )
+            .unwrap();
+            assert!(matches!(conv.filters, Filters::ByChannels(_)));
+            let mut y = Vec::new();
+            let planes = Planes::channel_major(images, h * w);
+            let (oh, ow) = conv.forward(&x, planes, (h, w), &mut ConvScratch::default(), &mut y);
+            for (o, image, i, j) in (0..c_out).flat_map(|o| {
+                (0..images).flat_map(move |n| {
+                    (0..oh).flat_map(move |i| (0..ow).map(move |j| (o, n, i, j)))
+                })
+            }) {
+                let mut expected = 0.0f64;
+                for c in 0..c_in {
+                    for ki in 0..size {
+                        for kj in 0..size {
+                            let (yi, xj) = (
+                                (i * stride + ki) as isize - padding as isize,
+                                (j * stride + kj) as isize - padding as isize,
+                            );
+                            if (0..h as isize).contains(&yi) && (0..w as isize).contains(&xj) {
+                                let value =
+                                    x[(c * images + image) * h * w + yi as usize * w + xj as usize];
+                                expected +=
+                                    f64::from(weight[((o * c_in + c) * size + ki) * size + kj])
+                                        * f64::from(value);
+                            }
+                        }
+                    }
+                }
+                let got = y[(o * images + image) * oh * ow + i * ow + j];
+                assert!(
+                    (f64::from(got) - expected).abs() < 1e-4,
+                    "k{size} s{stride}: out {o} image {image} ({i}, {j}): {got} vs {expected}"
+                );
+            }
+        }
     }
 }

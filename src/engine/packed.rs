@@ -1,0 +1,290 @@
+//! The product of an im2col convolution with its filters laid out once at
+//! load time, `[c_out / BLOCK][k][BLOCK]`, and the im2col planes packed by
+//! [`pack_positions`] into `[positions / ROW][k][ROW]`: a register tile of
+//! [`BLOCK`] output channels x [`ROW`] positions reads both operands as
+//! two sequential streams, with no per-call packing (faer packs its
+//! operands on every call, which for a lone crop's weight-heavy layers
+//! costs a copy of the filters per product).
+//!
+//! Each output is its bias followed by one fused multiply-add per `k`, in
+//! order, written with `mul_add` (fused on every instruction set), so its
+//! bits depend neither on the thread count nor on the batch nor on the
+//! position of its tile.
+
+use faer::traits::pulp::{Arch, Simd, WithSimd};
+
+use super::kernels::{Planes, Window};
+
+/// Output channels per filter block: two vectors of eight lanes.
+pub const BLOCK: usize = 16;
+
+/// Positions per register tile: with two vectors per position, 12
+/// accumulators, leaving AVX2's 16 registers room for the two filter
+/// vectors and the broadcast input.
+pub const ROW: usize = 6;
+
+/// A `[c_out][k]` weight (and bias) in blocks of [`BLOCK`] output channels.
+pub struct PackedFilters {
+    values: Vec<f32>,
+    bias: Vec<f32>,
+    outputs: usize,
+    k: usize,
+}
+
+impl PackedFilters {
+    /// The last block is zero-padded to [`BLOCK`] channels.
+    pub fn new(weight: &[f32], bias: Option<&[f32]>, outputs: usize) -> Self {
+        let k = weight.len().checked_div(outputs).unwrap_or(0);
+        let blocks = outputs.div_ceil(BLOCK);
+        let mut values = vec![0.0f32; blocks * k * BLOCK];
+        for (o, row) in weight.chunks_exact(k.max(1)).enumerate().take(outputs) {
+            let block = &mut values[o / BLOCK * k * BLOCK..];
+            for (i, &w) in row.iter().enumerate() {
+                block[i * BLOCK + o % BLOCK] = w;
+            }
+        }
+        let mut padded_bias = vec![0.0f32; blocks * BLOCK];
+        if let Some(bias) = bias {
+            padded_bias[..outputs].copy_from_slice(bias);
+        }
+        PackedFilters {
+            values,
+            bias: padded_bias,
+            outputs,
+            k,
+        }
+    }
+
+    /// `y[c][p] = bias[c] + sum_k w[c][k] x[k][p]` for the output channels
+    /// `first_channel..first_channel + y.len() / positions` (a whole number
+    /// of blocks, or the tail), `x` packed by [`pack_positions`].
+    pub fn product(&self, first_channel: usize, packed: &[f32], positions: usize, y: &mut [f32]) {
+        if positions == 0 || y.is_empty() {
+            return;
+        }
+        debug_assert_eq!(first_channel % BLOCK, 0);
+        debug_assert_eq!(packed.len(), positions.div_ceil(ROW) * ROW * self.k);
+        let channels = y.len() / positions;
+        debug_assert!(first_channel + channels <= self.outputs);
+        let blocks = first_channel / BLOCK..(first_channel + channels).div_ceil(BLOCK);
+        Arch::new().dispatch(Product {
+            filters: &self.values[blocks.start * self.k * BLOCK..blocks.end * self.k * BLOCK],
+            bias: &self.bias[blocks.start * BLOCK..blocks.end * BLOCK],
+            packed,
+            k: self.k,
+            positions,
+            y,
+        });
+    }
+}
+
+/// Lays `x[k][positions]` out as `[positions / ROW][k][ROW]`, the last
+/// group zero-padded: a pointwise convolution's input.
+pub fn pack_positions(x: &[f32], positions: usize, packed: &mut [f32]) {
+    let k = x.len().checked_div(positions).unwrap_or(0);
+    debug_assert_eq!(packed.len(), positions.div_ceil(ROW) * ROW * k);
+    for (group, out) in packed.chunks_exact_mut(k * ROW).enumerate() {
+        pack_group(x, positions, group, out);
+    }
+}
+
+/// Group `group` of [`pack_positions`]: `out` is its `[k][ROW]`.
+pub fn pack_group(x: &[f32], positions: usize, group: usize, out: &mut [f32]) {
+    let first = group * ROW;
+    let count = (positions - first).min(ROW);
+    for (row, values) in out.chunks_exact_mut(ROW).zip(x.chunks_exact(positions)) {
+        row[..count].copy_from_slice(&values[first..first + count]);
+        row[count..].fill(0.0);
+    }
+}
+
+/// Group `group` of the im2col matrix of a batch (positions image after
+/// image, row by row), packed: `out` is its `[window.patch_len()][ROW]`,
+/// zero where a window leaves its image and past the last position. The
+/// same values as `kernels::im2col_plane` followed by [`pack_positions`],
+/// without the intermediate planes.
+pub fn im2col_group(
+    x: &[f32],
+    window: Window,
+    planes: Planes,
+    (out_h, out_w): (usize, usize),
+    group: usize,
+    out: &mut [f32],
+) {
+    let Window {
+        height,
+        width,
+        kernel,
+        stride,
+        padding,
+        ..
+    } = window;
+    let per_image = out_h * out_w;
+    let positions = planes.images * per_image;
+    // Each position's image start and its window's top-left corner
+    // (wrapping below zero, so one comparison finds both edges).
+    let mut origin = [(usize::MAX, 0usize, 0usize); ROW];
+    for (r, origin) in origin.iter_mut().enumerate() {
+        let p = group * ROW + r;
+        if p < positions {
+            let (image, at) = (p / per_image, p % per_image);
+            *origin = (
+                image * planes.image_stride,
+                (at / out_w * stride).wrapping_sub(padding),
+                (at % out_w * stride).wrapping_sub(padding),
+            );
+        }
+    }
+    for (index, row) in out.chunks_exact_mut(ROW).enumerate() {
+        let (channel, ki, kj) = (
+            index / (kernel * kernel),
+            index / kernel % kernel,
+            index % kernel,
+        );
+        let plane = channel * planes.channel_stride;
+        for (value, &(image, top, left)) in row.iter_mut().zip(&origin) {
+            let (yi, xj) = (top.wrapping_add(ki), left.wrapping_add(kj));
+            *value = if image != usize::MAX && yi < height && xj < width {
+                x[plane + image + yi * width + xj]
+            } else {
+                0.0
+            };
+        }
+    }
+}
+
+struct Product<'a> {
+    filters: &'a [f32],
+    bias: &'a [f32],
+    packed: &'a [f32],
+    k: usize,
+    positions: usize,
+    y: &'a mut [f32],
+}
+
+impl WithSimd for Product<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let Product {
+            filters,
+            bias,
+            packed,
+            k,
+            positions,
+            y,
+        } = self;
+        let channels = y.len() / positions;
+        for (block, (panel, bias)) in filters
+            .chunks_exact(k * BLOCK)
+            .zip(bias.chunks_exact(BLOCK))
+            .enumerate()
+        {
+            let bias: &[f32; BLOCK] = bias.try_into().expect("whole blocks");
+            let in_block = (channels - block * BLOCK).min(BLOCK);
+            for (group, inputs) in packed.chunks_exact(k * ROW).enumerate() {
+                let tile = if S::F32_LANES * 2 == BLOCK {
+                    tile_vectors(simd, panel, inputs, bias)
+                } else {
+                    tile_lanes(panel, inputs, bias)
+                };
+                let first = group * ROW;
+                let count = (positions - first).min(ROW);
+                for (c, plane) in y[block * BLOCK * positions..]
+                    .chunks_exact_mut(positions)
+                    .take(in_block)
+                    .enumerate()
+                {
+                    for (value, sums) in plane[first..first + count].iter_mut().zip(&tile) {
+                        *value = sums[c];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One register tile: [`ROW`] positions x [`BLOCK`] channels, two vectors
+/// per position.
+#[inline(always)]
+fn tile_vectors<S: Simd>(
+    simd: S,
+    panel: &[f32],
+    inputs: &[f32],
+    bias: &[f32; BLOCK],
+) -> [[f32; BLOCK]; ROW] {
+    let (b, _) = S::as_simd_f32s(bias);
+    let mut acc = [[b[0], b[1]]; ROW];
+    let (panel, _) = S::as_simd_f32s(panel);
+    for (w, x) in panel.chunks_exact(2).zip(inputs.chunks_exact(ROW)) {
+        let (low, high) = (w[0], w[1]);
+        for (acc, &x) in acc.iter_mut().zip(x) {
+            let x = simd.splat_f32s(x);
+            acc[0] = simd.mul_add_f32s(low, x, acc[0]);
+            acc[1] = simd.mul_add_f32s(high, x, acc[1]);
+        }
+    }
+    let mut tile = [[0.0f32; BLOCK]; ROW];
+    for (out, acc) in tile.iter_mut().zip(&acc) {
+        let (low, high) = out.split_at_mut(BLOCK / 2);
+        simd.partial_store_f32s(low, acc[0]);
+        simd.partial_store_f32s(high, acc[1]);
+    }
+    tile
+}
+
+/// [`tile_vectors`] on plain arrays (the same operations in the same
+/// order), for instruction sets without eight-lane vectors.
+#[inline(always)]
+fn tile_lanes(panel: &[f32], inputs: &[f32], bias: &[f32; BLOCK]) -> [[f32; BLOCK]; ROW] {
+    let mut tile = [*bias; ROW];
+    for (w, x) in panel.chunks_exact(BLOCK).zip(inputs.chunks_exact(ROW)) {
+        for (sums, &x) in tile.iter_mut().zip(x) {
+            for (s, &w) in sums.iter_mut().zip(w) {
+                *s = w.mul_add(x, *s);
+            }
+        }
+    }
+    tile
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packed_product_matches_the_sum_in_order() {
+        // 37 channels (two blocks and a tail), 13 positions (two groups
+        // and a tail), k = 5; expected values summed in f64 and compared
+        // within f32 rounding.
+        let (outputs, k, positions) = (37, 5, 13);
+        let weight: Vec<f32> = (0..outputs * k)
+            .map(|i| ((i * 37) % 23) as f32 / 7.0 - 1.5)
+            .collect();
+        let bias: Vec<f32> = (0..outputs).map(|c| c as f32 * 0.25 - 2.0).collect();
+        let x: Vec<f32> = (0..k * positions)
+            .map(|i| ((i * 11) % 17) as f32 / 5.0 - 1.0)
+            .collect();
+        let filters = PackedFilters::new(&weight, Some(&bias), outputs);
+        let mut packed = vec![f32::NAN; positions.div_ceil(ROW) * ROW * k];
+        pack_positions(&x, positions, &mut packed);
+        let mut y = vec![f32::NAN; outputs * positions];
+        let (head, tail) = y.split_at_mut(2 * BLOCK * positions);
+        filters.product(0, &packed, positions, head);
+        filters.product(2 * BLOCK, &packed, positions, tail);
+        for c in 0..outputs {
+            for p in 0..positions {
+                let expected: f64 = f64::from(bias[c])
+                    + (0..k)
+                        .map(|i| f64::from(weight[c * k + i]) * f64::from(x[i * positions + p]))
+                        .sum::<f64>();
+                let got = f64::from(y[c * positions + p]);
+                assert!(
+                    (got - expected).abs() < 1e-5,
+                    "channel {c} position {p}: {got} vs {expected}"
+                );
+            }
+        }
+    }
+}
