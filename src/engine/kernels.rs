@@ -126,6 +126,12 @@ impl Window {
     pub fn patch_len(&self) -> usize {
         self.channels * self.kernel * self.kernel
     }
+
+    /// The (channel, kernel row, kernel column) of im2col row `index`.
+    pub fn tap(&self, index: usize) -> (usize, usize, usize) {
+        let k = self.kernel;
+        (index / (k * k), index / k % k, index % k)
+    }
 }
 
 /// Where the channel planes of a batch of images sit in a buffer: plane
@@ -176,16 +182,11 @@ pub fn im2col_plane(
     let Window {
         height,
         width,
-        kernel,
         stride,
         padding,
         ..
     } = window;
-    let (channel, ki, kj) = (
-        index / (kernel * kernel),
-        index / kernel % kernel,
-        index % kernel,
-    );
+    let (channel, ki, kj) = window.tap(index);
     let positions = out_h * out_w;
     debug_assert_eq!(plane.len(), planes.images * positions);
     for (image, out) in plane.chunks_exact_mut(positions).enumerate() {

@@ -1,6 +1,7 @@
 //! The product of an im2col convolution with its filters laid out once at
-//! load time, `[c_out / BLOCK][k][BLOCK]`, and the im2col planes packed by
-//! [`pack_positions`] into `[positions / ROW][k][ROW]`: a register tile of
+//! load time, `[c_out / BLOCK][k][BLOCK]`, and the im2col matrix written
+//! in groups of positions, `[positions / ROW][k][ROW]` ([`im2col_group`],
+//! [`pack_group`]): a register tile of
 //! [`BLOCK`] output channels x [`ROW`] positions reads both operands as
 //! two sequential streams, with no per-call packing (faer packs its
 //! operands on every call, which for a lone crop's weight-heavy layers
@@ -57,7 +58,7 @@ impl PackedFilters {
 
     /// `y[c][p] = bias[c] + sum_k w[c][k] x[k][p]` for the output channels
     /// `first_channel..first_channel + y.len() / positions` (a whole number
-    /// of blocks, or the tail), `x` packed by [`pack_positions`].
+    /// of blocks, or the tail), `packed` the groups of every position.
     pub fn product(&self, first_channel: usize, packed: &[f32], positions: usize, y: &mut [f32]) {
         if positions == 0 || y.is_empty() {
             return;
@@ -78,17 +79,9 @@ impl PackedFilters {
     }
 }
 
-/// Lays `x[k][positions]` out as `[positions / ROW][k][ROW]`, the last
-/// group zero-padded: a pointwise convolution's input.
-pub fn pack_positions(x: &[f32], positions: usize, packed: &mut [f32]) {
-    let k = x.len().checked_div(positions).unwrap_or(0);
-    debug_assert_eq!(packed.len(), positions.div_ceil(ROW) * ROW * k);
-    for (group, out) in packed.chunks_exact_mut(k * ROW).enumerate() {
-        pack_group(x, positions, group, out);
-    }
-}
-
-/// Group `group` of [`pack_positions`]: `out` is its `[k][ROW]`.
+/// Group `group` of `x[k][positions]` (a pointwise convolution's input)
+/// laid out as the product reads it: `out` is its `[k][ROW]`, zero past
+/// the last position.
 pub fn pack_group(x: &[f32], positions: usize, group: usize, out: &mut [f32]) {
     let first = group * ROW;
     let count = (positions - first).min(ROW);
@@ -100,9 +93,8 @@ pub fn pack_group(x: &[f32], positions: usize, group: usize, out: &mut [f32]) {
 
 /// Group `group` of the im2col matrix of a batch (positions image after
 /// image, row by row), packed: `out` is its `[window.patch_len()][ROW]`,
-/// zero where a window leaves its image and past the last position. The
-/// same values as `kernels::im2col_plane` followed by [`pack_positions`],
-/// without the intermediate planes.
+/// zero where a window leaves its image and past the last position: the
+/// values of `kernels::im2col_plane`, with no intermediate planes.
 pub fn im2col_group(
     x: &[f32],
     window: Window,
@@ -111,14 +103,7 @@ pub fn im2col_group(
     group: usize,
     out: &mut [f32],
 ) {
-    let Window {
-        height,
-        width,
-        kernel,
-        stride,
-        padding,
-        ..
-    } = window;
+    let (stride, padding) = (window.stride, window.padding);
     let per_image = out_h * out_w;
     let positions = planes.images * per_image;
     // Each position's image start and its window's top-left corner
@@ -136,16 +121,12 @@ pub fn im2col_group(
         }
     }
     for (index, row) in out.chunks_exact_mut(ROW).enumerate() {
-        let (channel, ki, kj) = (
-            index / (kernel * kernel),
-            index / kernel % kernel,
-            index % kernel,
-        );
+        let (channel, ki, kj) = window.tap(index);
         let plane = channel * planes.channel_stride;
         for (value, &(image, top, left)) in row.iter_mut().zip(&origin) {
             let (yi, xj) = (top.wrapping_add(ki), left.wrapping_add(kj));
-            *value = if image != usize::MAX && yi < height && xj < width {
-                x[plane + image + yi * width + xj]
+            *value = if image != usize::MAX && yi < window.height && xj < window.width {
+                x[plane + image + yi * window.width + xj]
             } else {
                 0.0
             };
@@ -268,7 +249,9 @@ mod tests {
             .collect();
         let filters = PackedFilters::new(&weight, Some(&bias), outputs);
         let mut packed = vec![f32::NAN; positions.div_ceil(ROW) * ROW * k];
-        pack_positions(&x, positions, &mut packed);
+        for (group, out) in packed.chunks_exact_mut(k * ROW).enumerate() {
+            pack_group(&x, positions, group, out);
+        }
         let mut y = vec![f32::NAN; outputs * positions];
         let (head, tail) = y.split_at_mut(2 * BLOCK * positions);
         filters.product(0, &packed, positions, head);
