@@ -36,20 +36,10 @@ const WINOGRAD_MIN_TILES: usize = 16;
 const BATCH_FLOATS: usize = 1 << 23;
 
 /// Output channels per parallel task of an im2col convolution's product
-/// (two of `packed`'s blocks). 32 rather than 16: with faer's products
-/// the narrower tasks ran the stem and the strided convolutions about
-/// 1.7x slower.
+/// (two of `packed`'s blocks). Fixed, so the tasks do not depend on the
+/// thread count. 32 rather than 16: with faer's products the narrower
+/// tasks ran the stem and the strided convolutions about 1.7x slower.
 const CHANNEL_CHUNK: usize = 2 * packed::BLOCK;
-
-/// Output channels below which an im2col convolution (the stem) runs image
-/// by image rather than in chunks of channels (fewer than four chunks):
-/// each product then covers every output channel at once (by chunks of 32
-/// channels the stem's product ran 1.5x slower) and its im2col planes stay
-/// in cache. A product per image also keeps a crop's bits independent of
-/// the crops it runs with: products of two images and of one differed in
-/// the last bits, and the tracker compares cached crop features bit for
-/// bit.
-const IMAGE_SPLIT_BELOW: usize = 4 * CHANNEL_CHUNK;
 
 /// How a convolution computes.
 enum Method {
@@ -62,9 +52,23 @@ enum Method {
     Winograd(Variant, Vec<f32>),
 }
 
+/// How a convolution's im2col product is split into tasks.
+#[derive(Clone, Copy)]
+enum Split {
+    /// Image by image on faer, each product over every output channel:
+    /// the stem, whose whole-batch im2col planes (1 MB a crop) would not
+    /// stay in cache, and whose product ran 1.5x slower by chunks of 32
+    /// channels on faer. A product per image keeps a crop's bits
+    /// independent of the crops it runs with (the tracker compares cached
+    /// crop features bit for bit).
+    ByImages,
+    /// By chunks of output channels on [`PackedFilters`], whose sums do
+    /// not depend on the batch either: every other convolution.
+    ByChannels,
+}
+
 /// The filters of a convolution's im2col product, `[c_out, c_in * k * k]`
-/// with the folded bias: as loaded for the image-by-image products on
-/// faer, or packed for the products by chunks of output channels.
+/// with the folded bias, as its [`Split`] reads them.
 enum Filters {
     ByImages(Linear),
     ByChannels(PackedFilters),
@@ -105,6 +109,7 @@ impl Conv {
         norm: &str,
         geometry: (usize, usize, usize),
         (channels, (h, w)): (usize, (usize, usize)),
+        split: Split,
     ) -> Result<Self> {
         let (size, stride, padding) = geometry;
         let weight = params.tensor(
@@ -123,10 +128,11 @@ impl Conv {
             Method::Im2col
         };
         let bias = kernel.bias().unwrap_or_default().to_vec();
-        let filters = if outputs < IMAGE_SPLIT_BELOW {
-            Filters::ByImages(kernel)
-        } else {
-            Filters::ByChannels(PackedFilters::new(kernel.weight(), Some(&bias), outputs))
+        let filters = match split {
+            Split::ByImages => Filters::ByImages(kernel),
+            Split::ByChannels => {
+                Filters::ByChannels(PackedFilters::new(kernel.weight(), Some(&bias), outputs))
+            }
         };
         Ok(Conv {
             filters,
@@ -359,6 +365,7 @@ impl ResNet {
             &format!("{prefix}.bn1"),
             STEM,
             (IMAGE_CHANNELS, (crop_size, crop_size)),
+            Split::ByImages,
         )?;
         let mut channels = stem.outputs();
         let (sh, sw) = stem.output_size((crop_size, crop_size));
@@ -388,6 +395,7 @@ impl ResNet {
                     &format!("{name}.bn1"),
                     (3, stride, 1),
                     (channels, hw),
+                    Split::ByChannels,
                 )?;
                 let width = conv1.outputs();
                 let mid = conv1.output_size(hw);
@@ -397,6 +405,7 @@ impl ResNet {
                     &format!("{name}.bn2"),
                     (3, 1, 1),
                     (width, mid),
+                    Split::ByChannels,
                 )?;
                 let downsample_name = format!("{name}.downsample.0");
                 // Only a stage's first block may change shape, so only it may
@@ -411,6 +420,7 @@ impl ResNet {
                             &norm,
                             (1, stride, 0),
                             (channels, hw),
+                            Split::ByChannels,
                         )?)
                     } else {
                         None
@@ -660,14 +670,14 @@ mod tests {
     }
 
     /// The convolutions whose products go by chunks of output channels
-    /// (at least [`IMAGE_SPLIT_BELOW`] outputs: packed filters, packed
-    /// im2col groups) against the definition summed in f64: a strided
+    /// (packed filters, packed im2col groups) against the definition
+    /// summed in f64: a strided
     /// 3x3, a pointwise 1x1 and a stride-1 3x3 on a map too small for
     /// Winograd tiles, over two images with a channel tail past the last
     /// whole block.
     #[test]
     fn convolutions_by_channel_chunks_match_the_definition() {
-        let (c_in, c_out, images, (h, w)) = (3, IMAGE_SPLIT_BELOW + 5, 2, (5, 4));
+        let (c_in, c_out, images, (h, w)) = (3, 2 * CHANNEL_CHUNK + 5, 2, (5, 4));
         let x: Vec<f32> = (0..c_in * images * h * w)
             .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
             .collect();
@@ -689,6 +699,7 @@ mod tests {
                 "n",
                 (size, stride, padding),
                 (c_in, (h, w)),
+                Split::ByChannels,
             )
             .unwrap();
             assert!(matches!(conv.filters, Filters::ByChannels(_)));
