@@ -677,11 +677,17 @@ mod tests {
     /// whole block.
     #[test]
     fn convolutions_by_channel_chunks_match_the_definition() {
-        let (c_in, c_out, images, (h, w)) = (3, 2 * CHANNEL_CHUNK + 5, 2, (5, 4));
-        let x: Vec<f32> = (0..c_in * images * h * w)
-            .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
-            .collect();
-        for (size, stride, padding) in [(3, 2, 1), (1, 1, 0), (3, 1, 1)] {
+        let (c_in, c_out, images) = (3, 2 * CHANNEL_CHUNK + 5, 2);
+        // 5x4: every group of six positions spans rows; 2x8: groups
+        // within one row (padding at both ends) and across rows and images.
+        let shapes = [(5, 4), (2, 8)].into_iter();
+        let geometries = [(3, 2, 1), (1, 1, 0), (3, 1, 1)];
+        for ((h, w), (size, stride, padding)) in
+            shapes.flat_map(|shape| geometries.into_iter().map(move |g| (shape, g)))
+        {
+            let x: Vec<f32> = (0..c_in * images * h * w)
+                .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
+                .collect();
             let weight: Vec<f32> = (0..c_out * c_in * size * size)
                 .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
                 .collect();
