@@ -56,6 +56,15 @@ impl PackedFilters {
         }
     }
 
+    pub fn outputs(&self) -> usize {
+        self.outputs
+    }
+
+    /// The bias without its padding, `[outputs]`.
+    pub fn bias(&self) -> &[f32] {
+        &self.bias[..self.outputs]
+    }
+
     /// `y[c][p] = bias[c] + sum_k w[c][k] x[k][p]` for the output channels
     /// `first_channel..first_channel + y.len() / positions` (a whole number
     /// of blocks, or the tail), `packed` the groups of every position.

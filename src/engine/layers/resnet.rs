@@ -74,12 +74,26 @@ enum Filters {
     ByChannels(PackedFilters),
 }
 
+impl Filters {
+    fn outputs(&self) -> usize {
+        match self {
+            Filters::ByImages(filters) => filters.outputs(),
+            Filters::ByChannels(filters) => filters.outputs(),
+        }
+    }
+
+    /// The folded bias, `[c_out]`.
+    fn bias(&self) -> &[f32] {
+        match self {
+            Filters::ByImages(filters) => filters.bias().unwrap_or_default(),
+            Filters::ByChannels(filters) => filters.bias(),
+        }
+    }
+}
+
 /// A convolution with its BatchNorm folded in.
 struct Conv {
     filters: Filters,
-    /// Folded, `[c_out]`.
-    bias: Vec<f32>,
-    outputs: usize,
     method: Method,
     channels: usize,
     size: usize,
@@ -127,17 +141,14 @@ impl Conv {
         } else {
             Method::Im2col
         };
-        let bias = kernel.bias().unwrap_or_default().to_vec();
         let filters = match split {
             Split::ByImages => Filters::ByImages(kernel),
             Split::ByChannels => {
-                Filters::ByChannels(PackedFilters::new(kernel.weight(), Some(&bias), outputs))
+                Filters::ByChannels(PackedFilters::new(kernel.weight(), kernel.bias(), outputs))
             }
         };
         Ok(Conv {
             filters,
-            bias,
-            outputs,
             method,
             channels,
             size,
@@ -147,7 +158,7 @@ impl Conv {
     }
 
     fn outputs(&self) -> usize {
-        self.outputs
+        self.filters.outputs()
     }
 
     /// The output map size for an `h x w` input.
@@ -271,7 +282,7 @@ impl Conv {
         parallel::for_each_chunk(products, block, block * c_in, |element, out| {
             variant.element_products(filters, (c_out, c_in), tiles, element, out)
         });
-        let bias = &self.bias;
+        let bias = self.filters.bias();
         let products = &*products;
         parallel::for_each_chunk(y, plane, 10 * per_channel, |c, out| {
             let bias = bias.get(c).copied().unwrap_or(0.0);
