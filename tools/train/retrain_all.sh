@@ -5,9 +5,11 @@
 # One training per class writes its frame, instance and none files; same
 # seed -> byte-identical weights on the same CPU family (see
 # weights/README.md). Pedestrian and Cyclist: the card's recipe
-# (tracklet-blind selection training, the other class's frames pooled in).
+# (tracklet-blind selection training, the other class's frames pooled in;
+# Pedestrian also the crowd augmentation).
 set -e
 python tools/train/train.py --class Car --seed 0 --out-dir weights
-python tools/train/train.py --class Pedestrian --seed 0 --sel-blind 0.5 --pool Cyclist --out-dir weights
+python tools/train/train.py --class Pedestrian --seed 0 --sel-blind 0.5 --pool Cyclist --crowd 0.8 --crowd-guests 5 \
+    --crowd-spread 2 --out-dir weights
 python tools/train/train.py --class Cyclist --seed 0 --sel-blind 0.5 --pool Pedestrian --out-dir weights
 python tools/train/export_cases.py   # all nine cases

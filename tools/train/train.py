@@ -101,7 +101,8 @@ TUNED = {
     ("Car", "frame"): dict(tau_offset=0.5),          # tau' = tau + offset (bias of select.frame.4)
     ("Car", "instance"): dict(lambda_threshold=0.05, report_score="lambda"),
     ("Car", "none"): dict(score_threshold=1.0),
-    # Pedestrian / Cyclist: trained with --sel-blind 0.5 --pool <the other class>; chosen on whole
+    # Pedestrian / Cyclist: trained with --sel-blind 0.5 --pool <the other class> (Pedestrian also
+    # --crowd 0.8 --crowd-guests 5 --crowd-spread 2, which left these choices level); chosen on whole
     # training sequences left out of a validation model (weights/README.md, "Pedestrian and Cyclist")
     ("Pedestrian", "frame"): dict(tau_offset=-2.0, min_hits=3),
     ("Pedestrian", "instance"): dict(lambda_threshold=0.02, report_score="lambda", min_hits=1),
@@ -238,18 +239,12 @@ def project_2d(b3: torch.Tensor, p2: torch.Tensor) -> torch.Tensor:
     return torch.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1).float()
 
 
-def augment(t: T, gen: torch.Generator, p: float, shift: float = 4.0) -> T:
-    """With probability p, one rigid bird's-eye-view transform of every row of
-    the frame (detections and tracklet histories alike): mirror x -> -x,
-    theta -> pi - theta (p = 0.5), rotation about the camera y axis by
-    U(+-10 deg) (x' = c x + s z, z' = -s x + c z, theta' = theta + a), shift of
-    x and z by U(+-4 m); 2D boxes re-projected with the sequence's P2."""
-    u = torch.rand(5, generator=gen, dtype=torch.float64)   # always 5 draws: the stream does not branch
-    if p <= 0 or float(u[0]) >= p:
-        return t
-    mirror = float(u[1]) < 0.5
-    a = (2 * float(u[2]) - 1) * math.radians(10.0)
-    sx, sz = (2 * float(u[3]) - 1) * shift, (2 * float(u[4]) - 1) * shift
+def rigid(t: T, mirror: bool, a: float, sx: float, sz: float) -> T:
+    """A copy of the frame with one rigid bird's-eye-view transform of every
+    row (detections and tracklet histories alike): optional mirror x -> -x,
+    theta -> pi - theta, rotation by a about the camera y axis (x' = c x + s z,
+    z' = -s x + c z, theta' = theta + a), shift by (sx, sz); 2D boxes
+    re-projected with the sequence's P2."""
     ca, sa = math.cos(a), math.sin(a)
 
     def move(b3: torch.Tensor) -> torch.Tensor:
@@ -267,6 +262,67 @@ def augment(t: T, gen: torch.Generator, p: float, shift: float = 4.0) -> T:
     c.__dict__.update(t.__dict__)
     c.det3, c.trk3 = move(t.det3), move(t.trk3)
     c.det2, c.trk2 = project_2d(c.det3, t.p2), project_2d(c.trk3, t.p2)
+    return c
+
+
+def augment(t: T, gen: torch.Generator, p: float, shift: float = 4.0) -> T:
+    """With probability p, one rigid transform of the whole frame (``rigid``):
+    mirror with p = 0.5, rotation by U(+-10 deg), shift of x and z by
+    U(+-shift m)."""
+    u = torch.rand(5, generator=gen, dtype=torch.float64)   # always 5 draws: the stream does not branch
+    if p <= 0 or float(u[0]) >= p:
+        return t
+    return rigid(t, float(u[1]) < 0.5, (2 * float(u[2]) - 1) * math.radians(10.0),
+                 (2 * float(u[3]) - 1) * shift, (2 * float(u[4]) - 1) * shift)
+
+
+def centre(t: T) -> torch.Tensor:
+    """Mean bird's-eye-view position (x, z) of a frame's detections and tracklets' last boxes."""
+    rows = [t.det3[:, [0, 2]]]
+    if t.len.numel():
+        rows.append(t.trk3[torch.arange(t.len.shape[0]), t.len - 1][:, [0, 2]])
+    pts = torch.cat(rows)
+    return pts.mean(0) if pts.shape[0] else torch.zeros(2)
+
+
+def crowd(t: T, pool: List[T], gen: torch.Generator, p: float, guests: int, spread: float) -> T:
+    """Augmentation: with probability p the frame also holds the objects of
+    1..guests other training frames (their detections, labels and
+    tracklets, ids kept apart), each moved rigidly (mirror, any rotation)
+    so that its centre lies within U(+-spread m) of this frame's. Training
+    tracklets are the ground truth's only, so the GNN otherwise rarely sees
+    the dense graphs of a crowd, or of a tracker whose failed matches have
+    started extra tracklets, and its sum aggregation grows with the number
+    of gated neighbours (weights/README.md, "Pedestrian: crowds")."""
+    if p <= 0:
+        return t   # no draws: the random stream of a run without it is unchanged
+    u = float(torch.rand(1, generator=gen, dtype=torch.float64))
+    n = int(torch.randint(1, guests + 1, (1,), generator=gen))
+    draws = torch.rand(n, 5, generator=gen, dtype=torch.float64)
+    picks = torch.randint(len(pool), (n,), generator=gen).tolist()
+    if u >= p or t.det3.shape[0] + t.len.numel() == 0:
+        return t
+    c = object.__new__(T)
+    c.__dict__.update(t.__dict__)
+    here = centre(t)
+    for d, k in zip(draws, picks):
+        g = pool[k]
+        if g.det3.shape[0] + g.len.numel() == 0:
+            continue
+        mirror, a = float(d[0]) < 0.5, (2 * float(d[1]) - 1) * math.pi
+        shift = here + (2 * d[2:4].float() - 1) * spread - centre(rigid(g, mirror, a, 0.0, 0.0))
+        moved = rigid(g, mirror, a, float(shift[0]), float(shift[1]))
+        # the guest's rows are seen through this frame's camera
+        moved.det2, moved.trk2 = project_2d(moved.det3, t.p2), project_2d(moved.trk3, t.p2)
+        ids = [c.gid, c.tgid, torch.zeros(1, dtype=torch.int64)]
+        off = 1 + int(max(int(x.max()) for x in ids if x.numel()))
+        c.det3, c.det2 = torch.cat([c.det3, moved.det3]), torch.cat([c.det2, moved.det2])
+        c.trk3, c.trk2 = torch.cat([c.trk3, moved.trk3]), torch.cat([c.trk2, moved.trk2])
+        c.len = torch.cat([c.len, g.len])
+        c.label = torch.cat([c.label, g.label])
+        c.gid = torch.cat([c.gid, torch.where(g.gid >= 0, g.gid + off, g.gid)])
+        c.tgid = torch.cat([c.tgid, torch.where(g.tgid >= 0, g.tgid + off, g.tgid)])
+        c.tau = min(c.tau, g.tau)
     return c
 
 
@@ -506,8 +562,8 @@ def train(cls: str, heads: List[str], seed: int, epochs: int, args, tr: Dict, lo
         perm = torch.randperm(len(data), generator=gen).tolist()
         agg: Dict[str, float] = {}
         for batch in batches(data, perm, args.batch):
-            batch = [blind(truncate(augment(t, gen, args.augment, args.shift), gen, args.truncate), gen,
-                           args.sel_blind)
+            batch = [blind(truncate(augment(crowd(t, data, gen, args.crowd, args.crowd_guests, args.crowd_spread), gen, args.augment,
+                                            args.shift), gen, args.truncate), gen, args.sel_blind)
                      for t in batch]
             loss, terms = batch_loss(model, batch, TRAIN_GATE_M)
             opt.zero_grad()
@@ -577,6 +633,11 @@ def main():
                     help="every FP detection of the previous frame is also a length-1 tracklet matching nothing")
     ap.add_argument("--sel-blind", type=float, default=0.0,
                     help="probability that a training frame's selection heads see no tracklet")
+    ap.add_argument("--crowd", type=float, default=0.0,
+                    help="probability that a training frame also holds another training frame's objects")
+    ap.add_argument("--crowd-guests", type=int, default=1, help="most other frames merged into one (--crowd)")
+    ap.add_argument("--crowd-spread", type=float, default=3.0,
+                    help="half-range (m) of the offset between the two frames' centres (--crowd)")
     ap.add_argument("--pool", default="", help="comma-separated other classes whose frames are trained on too")
     ap.add_argument("--max-frames", type=int, default=0, help="debug: train on the first K frames only")
     ap.add_argument("--meta", action="append", default=[], help="key=value overriding a tracker setting")
