@@ -88,14 +88,16 @@ impl PackedFilters {
     }
 }
 
-/// Group `group` of `x[k][positions]` (a pointwise convolution's input)
-/// laid out as the product reads it: `out` is its `[k][ROW]`, zero past
-/// the last position.
-pub fn pack_group(x: &[f32], positions: usize, group: usize, out: &mut [f32]) {
+/// Group `group` of a `[k][positions]` matrix whose rows start
+/// `row_stride` values apart in `x` (a pointwise convolution's input, or
+/// one Winograd element's tiles) laid out as the product reads it: `out`
+/// is its `[k][ROW]`, zero past the last position.
+pub fn pack_group(x: &[f32], row_stride: usize, positions: usize, group: usize, out: &mut [f32]) {
     let first = group * ROW;
     let count = (positions - first).min(ROW);
-    for (row, values) in out.chunks_exact_mut(ROW).zip(x.chunks_exact(positions)) {
-        row[..count].copy_from_slice(&values[first..first + count]);
+    for (k, row) in out.chunks_exact_mut(ROW).enumerate() {
+        let start = k * row_stride + first;
+        row[..count].copy_from_slice(&x[start..start + count]);
         row[count..].fill(0.0);
     }
 }
@@ -259,7 +261,7 @@ mod tests {
         let filters = PackedFilters::new(&weight, Some(&bias), outputs);
         let mut packed = vec![f32::NAN; positions.div_ceil(ROW) * ROW * k];
         for (group, out) in packed.chunks_exact_mut(k * ROW).enumerate() {
-            pack_group(&x, positions, group, out);
+            pack_group(&x, positions, positions, group, out);
         }
         let mut y = vec![f32::NAN; outputs * positions];
         let (head, tail) = y.split_at_mut(2 * BLOCK * positions);

@@ -21,7 +21,9 @@ use faer::MatMut;
 pub const IMAGE_CHANNELS: usize = 3;
 
 /// Fewer tiles than this (a lone crop's 11x11, 6x6 and 3x3 maps) go by
-/// im2col: the products would have fewer rows than one SIMD micro-kernel,
+/// im2col, or on packed products where a crop has enough tiles for them
+/// ([`WinogradFilters::few_tiles`]): faer's products would have fewer rows
+/// than one SIMD micro-kernel,
 /// and the transformed filters (2.8x to 4x the direct ones) would be read
 /// for too little work. Measured on one 84x84 crop (1 thread, loaded
 /// machine): 60 ms with this rule, 470 ms by Winograd everywhere. With the
@@ -46,10 +48,65 @@ enum Method {
     /// im2col (none for a pointwise stride-1 window) and one product.
     Im2col,
     /// Winograd in the variant with the fewest multiplies on the map size
-    /// the model's crops give this convolution, with the filters
-    /// transformed at load time, `[n*n][c_out][c_in]`, for batches of at
-    /// least [`WINOGRAD_MIN_TILES`] tiles; im2col on `kernel` below.
-    Winograd(Variant, Vec<f32>),
+    /// the model's crops give this convolution; im2col on `filters` for
+    /// batches with fewer tiles than it takes.
+    Winograd(WinogradFilters),
+}
+
+/// A stride-1 3x3 convolution's filters, transformed at load time.
+struct WinogradFilters {
+    variant: Variant,
+    /// `[n*n][c_out][c_in]`, one faer product per element, for batches of
+    /// at least [`WINOGRAD_MIN_TILES`] tiles.
+    batched: Vec<f32>,
+    /// Each element's filters packed for [`PackedFilters::product`], kept
+    /// only where one crop has at least a register tile's worth of tiles
+    /// ([`packed::ROW`]) but fewer than [`WINOGRAD_MIN_TILES`]: a lone
+    /// crop's 11x11 maps (9 tiles of F(4x4)), where Winograd's 2.6x fewer
+    /// multiplies outweigh reading 4x the filters. On the 6x6 and 3x3
+    /// maps (4 tiles and 1) the products would be mostly padding.
+    few_tiles: Option<Vec<PackedFilters>>,
+}
+
+impl WinogradFilters {
+    fn new(
+        variant: Variant,
+        weight: &[f32],
+        (c_out, c_in): (usize, usize),
+        (h, w): (usize, usize),
+    ) -> Self {
+        let batched = variant.filters(weight, c_out, c_in);
+        let per_crop = TileGrid::new(variant, 1, h, w).tiles();
+        let few_tiles = (packed::ROW..WINOGRAD_MIN_TILES)
+            .contains(&per_crop)
+            .then(|| {
+                batched
+                    .chunks_exact((c_out * c_in).max(1))
+                    .map(|element| PackedFilters::new(element, None, c_out))
+                    .collect()
+            });
+        WinogradFilters {
+            variant,
+            batched,
+            few_tiles,
+        }
+    }
+
+    /// The filters for a batch of `tiles` tiles, if Winograd runs it.
+    fn for_tiles(&self, tiles: usize) -> Option<ElementFilters<'_>> {
+        if tiles >= WINOGRAD_MIN_TILES {
+            Some(ElementFilters::Batched(&self.batched))
+        } else {
+            self.few_tiles.as_deref().map(ElementFilters::Packed)
+        }
+    }
+}
+
+/// Which products the Winograd element stage runs.
+#[derive(Clone, Copy)]
+enum ElementFilters<'a> {
+    Batched(&'a [f32]),
+    Packed(&'a [PackedFilters]),
 }
 
 /// How a convolution's im2col product is split into tasks.
@@ -58,9 +115,8 @@ enum Split {
     /// Image by image on faer, each product over every output channel:
     /// the stem, whose whole-batch im2col planes (1 MB a crop) would not
     /// stay in cache, and whose product ran 1.5x slower by chunks of 32
-    /// channels on faer. A product per image keeps a crop's bits
-    /// independent of the crops it runs with (the tracker compares cached
-    /// crop features bit for bit).
+    /// channels on faer. A product per image keeps the stem's output of a
+    /// crop independent of the crops it runs with.
     ByImages,
     /// By chunks of output channels on [`PackedFilters`], whose sums do
     /// not depend on the batch either: every other convolution.
@@ -110,7 +166,8 @@ struct ConvScratch {
     padded: Vec<f32>,
     /// Winograd products.
     products: Vec<f32>,
-    /// im2col planes (or input planes) packed for [`PackedFilters::product`].
+    /// im2col planes (or input planes, or Winograd tiles) packed for
+    /// [`PackedFilters::product`].
     packed: Vec<f32>,
 }
 
@@ -136,8 +193,12 @@ impl Conv {
         let kernel = Linear::from_parts(weight.to_vec(), None, patch).fold(&scale, &shift);
         let method = if (size, stride, padding) == (3, 1, 1) {
             let variant = Variant::fewest_multiplies(h, w);
-            let filters = variant.filters(kernel.weight(), outputs, channels);
-            Method::Winograd(variant, filters)
+            Method::Winograd(WinogradFilters::new(
+                variant,
+                kernel.weight(),
+                (outputs, channels),
+                (h, w),
+            ))
         } else {
             Method::Im2col
         };
@@ -185,7 +246,7 @@ impl Conv {
         let (oh, ow) = window.output().unwrap_or((0, 0));
         let output = self.outputs() * oh * ow;
         let unfolded = match self.method {
-            Method::Winograd(variant, _) => {
+            Method::Winograd(WinogradFilters { variant, .. }) => {
                 let tiles = variant.elements() * TileGrid::new(variant, 1, h, w).tiles();
                 (self.channels * tiles).max(self.outputs() * tiles)
             }
@@ -212,13 +273,18 @@ impl Conv {
             .expect("every window pads by (k - 1) / 2, so any size >= 1 fits");
         let positions = planes.images * oh * ow;
         let y = grow(y, self.outputs() * positions);
-        match &self.method {
-            &Method::Winograd(variant, ref filters)
-                if TileGrid::new(variant, planes.images, h, w).tiles() >= WINOGRAD_MIN_TILES =>
-            {
-                self.winograd((variant, filters), x, planes, (h, w), scratch, y)
+        let winograd = match &self.method {
+            Method::Winograd(filters) => {
+                let tiles = TileGrid::new(filters.variant, planes.images, h, w).tiles();
+                filters
+                    .for_tiles(tiles)
+                    .map(|element| (filters.variant, element))
             }
-            _ => match &self.filters {
+            Method::Im2col => None,
+        };
+        match winograd {
+            Some(filters) => self.winograd(filters, x, planes, (h, w), scratch, y),
+            None => match &self.filters {
                 Filters::ByImages(filters) => {
                     im2col_by_images(filters, x, planes, window, (oh, ow), &mut scratch.col, y)
                 }
@@ -230,7 +296,7 @@ impl Conv {
                     let group_len = k * packed::ROW;
                     if pointwise && planes == Planes::channel_major(planes.images, h * w) {
                         parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
-                            packed::pack_group(x, positions, group, out)
+                            packed::pack_group(x, positions, positions, group, out)
                         });
                     } else {
                         parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
@@ -253,7 +319,7 @@ impl Conv {
     /// channel.
     fn winograd(
         &self,
-        (variant, filters): (Variant, &[f32]),
+        (variant, filters): (Variant, ElementFilters<'_>),
         x: &[f32],
         planes: Planes,
         (h, w): (usize, usize),
@@ -277,11 +343,33 @@ impl Conv {
         parallel::for_each_chunk(tiles, per_channel, 10 * per_channel, |c, out| {
             variant.input_channel(&padded[c * padded_len..(c + 1) * padded_len], grid, out)
         });
-        let block = c_out * grid.tiles();
+        let t = grid.tiles();
+        let block = c_out * t;
         let tiles = &*tiles;
-        parallel::for_each_chunk(products, block, block * c_in, |element, out| {
-            variant.element_products(filters, (c_out, c_in), tiles, element, out)
-        });
+        match filters {
+            ElementFilters::Batched(filters) => {
+                parallel::for_each_chunk(products, block, block * c_in, |element, out| {
+                    variant.element_products(filters, (c_out, c_in), tiles, element, out)
+                })
+            }
+            ElementFilters::Packed(filters) => {
+                // Element e's tiles are rows `tiles[k][e][..]`, `elements * t` apart.
+                let elements = variant.elements();
+                let group_len = c_in * packed::ROW;
+                let per_element = t.div_ceil(packed::ROW) * group_len;
+                let packed = grow(&mut scratch.packed, elements * per_element);
+                parallel::for_each_chunk(packed, per_element, per_element, |element, out| {
+                    for (group, out) in out.chunks_exact_mut(group_len).enumerate() {
+                        packed::pack_group(&tiles[element * t..], elements * t, t, group, out);
+                    }
+                });
+                let packed = &*packed;
+                parallel::for_each_chunk(products, block, block * c_in, |element, out| {
+                    let own = &packed[element * per_element..(element + 1) * per_element];
+                    filters[element].product(0, own, t, out)
+                });
+            }
+        }
         let bias = self.filters.bias();
         let products = &*products;
         parallel::for_each_chunk(y, plane, 10 * per_channel, |c, out| {
@@ -683,6 +771,75 @@ mod tests {
     /// The convolutions whose products go by chunks of output channels
     /// (packed filters, packed im2col groups) against the definition
     /// summed in f64: a strided
+    /// `conv` on `x` (`[c_in][images][h][w]`) against the convolution's
+    /// definition summed in f64 from the unfolded `weight`, within `tolerance`.
+    fn check_against_definition(
+        conv: &Conv,
+        (x, weight): (&[f32], &[f32]),
+        (c_in, c_out, images): (usize, usize, usize),
+        (h, w): (usize, usize),
+        (size, stride, padding): (usize, usize, usize),
+        tolerance: f64,
+    ) {
+        let mut y = Vec::new();
+        let planes = Planes::channel_major(images, h * w);
+        let (oh, ow) = conv.forward(x, planes, (h, w), &mut ConvScratch::default(), &mut y);
+        for (o, image, i, j) in (0..c_out).flat_map(|o| {
+            (0..images)
+                .flat_map(move |n| (0..oh).flat_map(move |i| (0..ow).map(move |j| (o, n, i, j))))
+        }) {
+            let mut expected = 0.0f64;
+            for c in 0..c_in {
+                for ki in 0..size {
+                    for kj in 0..size {
+                        let (yi, xj) = (
+                            (i * stride + ki) as isize - padding as isize,
+                            (j * stride + kj) as isize - padding as isize,
+                        );
+                        if (0..h as isize).contains(&yi) && (0..w as isize).contains(&xj) {
+                            let value =
+                                x[(c * images + image) * h * w + yi as usize * w + xj as usize];
+                            expected += f64::from(weight[((o * c_in + c) * size + ki) * size + kj])
+                                * f64::from(value);
+                        }
+                    }
+                }
+            }
+            let got = y[(o * images + image) * oh * ow + i * ow + j];
+            assert!(
+                (f64::from(got) - expected).abs() < tolerance,
+                "k{size} s{stride}: out {o} image {image} ({i}, {j}): {got} vs {expected}"
+            );
+        }
+    }
+
+    /// A convolution `c` (BatchNorm `n`, the identity) with the given
+    /// weight, loaded for `h x w` maps.
+    fn conv_with(
+        weight: &[f32],
+        (c_in, c_out): (usize, usize),
+        (h, w): (usize, usize),
+        (size, stride, padding): (usize, usize, usize),
+    ) -> Conv {
+        let mut tensors = vec![("c.weight", vec![c_out, c_in, size, size], weight.to_vec())];
+        let norm = bn("n", c_out);
+        tensors.extend(
+            norm.iter()
+                .map(|(n, s, v)| (n.as_str(), s.clone(), v.clone())),
+        );
+        let f = file(&tensors);
+        let mut params = Params::new(&f);
+        Conv::load(
+            &mut params,
+            "c",
+            "n",
+            (size, stride, padding),
+            (c_in, (h, w)),
+            Split::ByChannels,
+        )
+        .unwrap()
+    }
+
     /// 3x3, a pointwise 1x1 and a stride-1 3x3 on a map too small for
     /// Winograd tiles, over two images with a channel tail past the last
     /// whole block.
@@ -693,65 +850,63 @@ mod tests {
         // within one row (padding at both ends) and across rows and images.
         let shapes = [(5, 4), (2, 8)].into_iter();
         let geometries = [(3, 2, 1), (1, 1, 0), (3, 1, 1)];
-        for ((h, w), (size, stride, padding)) in
+        for ((h, w), geometry) in
             shapes.flat_map(|shape| geometries.into_iter().map(move |g| (shape, g)))
         {
+            let (size, _, _) = geometry;
             let x: Vec<f32> = (0..c_in * images * h * w)
                 .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
                 .collect();
             let weight: Vec<f32> = (0..c_out * c_in * size * size)
                 .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
                 .collect();
-            let mut tensors = vec![("c.weight", vec![c_out, c_in, size, size], weight.clone())];
-            let norm = bn("n", c_out);
-            tensors.extend(
-                norm.iter()
-                    .map(|(n, s, v)| (n.as_str(), s.clone(), v.clone())),
-            );
-            let f = file(&tensors);
-            let mut params = Params::new(&f);
-            let conv = Conv::load(
-                &mut params,
-                "c",
-                "n",
-                (size, stride, padding),
-                (c_in, (h, w)),
-                Split::ByChannels,
-            )
-            .unwrap();
+            let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry);
             assert!(matches!(conv.filters, Filters::ByChannels(_)));
-            let mut y = Vec::new();
-            let planes = Planes::channel_major(images, h * w);
-            let (oh, ow) = conv.forward(&x, planes, (h, w), &mut ConvScratch::default(), &mut y);
-            for (o, image, i, j) in (0..c_out).flat_map(|o| {
-                (0..images).flat_map(move |n| {
-                    (0..oh).flat_map(move |i| (0..ow).map(move |j| (o, n, i, j)))
-                })
-            }) {
-                let mut expected = 0.0f64;
-                for c in 0..c_in {
-                    for ki in 0..size {
-                        for kj in 0..size {
-                            let (yi, xj) = (
-                                (i * stride + ki) as isize - padding as isize,
-                                (j * stride + kj) as isize - padding as isize,
-                            );
-                            if (0..h as isize).contains(&yi) && (0..w as isize).contains(&xj) {
-                                let value =
-                                    x[(c * images + image) * h * w + yi as usize * w + xj as usize];
-                                expected +=
-                                    f64::from(weight[((o * c_in + c) * size + ki) * size + kj])
-                                        * f64::from(value);
-                            }
-                        }
-                    }
-                }
-                let got = y[(o * images + image) * oh * ow + i * ow + j];
-                assert!(
-                    (f64::from(got) - expected).abs() < 1e-4,
-                    "k{size} s{stride}: out {o} image {image} ({i}, {j}): {got} vs {expected}"
-                );
-            }
+            check_against_definition(
+                &conv,
+                (&x, &weight),
+                (c_in, c_out, images),
+                (h, w),
+                geometry,
+                1e-4,
+            );
+        }
+    }
+
+    /// A stride-1 3x3 on 11x11 maps: one image's 9 F(4x4) tiles run on
+    /// the packed element products, two images' 18 on faer's.
+    #[test]
+    fn winograd_on_few_tiles_matches_the_definition() {
+        let (c_in, c_out, (h, w)) = (5, 2 * packed::BLOCK + 5, (11, 11));
+        let weight: Vec<f32> = (0..c_out * c_in * 9)
+            .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
+            .collect();
+        let conv = conv_with(&weight, (c_in, c_out), (h, w), (3, 1, 1));
+        let Method::Winograd(filters) = &conv.method else {
+            panic!("a stride-1 3x3 convolution goes by Winograd");
+        };
+        assert_eq!(filters.variant, Variant::F4x4);
+        assert!(matches!(
+            filters.for_tiles(9),
+            Some(ElementFilters::Packed(_))
+        ));
+        assert!(matches!(
+            filters.for_tiles(18),
+            Some(ElementFilters::Batched(_))
+        ));
+        for images in [1, 2] {
+            let x: Vec<f32> = (0..c_in * images * h * w)
+                .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
+                .collect();
+            // F(4x4)'s transforms round more than a direct sum.
+            check_against_definition(
+                &conv,
+                (&x, &weight),
+                (c_in, c_out, images),
+                (h, w),
+                (3, 1, 1),
+                2e-4,
+            );
         }
     }
 }
