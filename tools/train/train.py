@@ -239,29 +239,31 @@ def project_2d(b3: torch.Tensor, p2: torch.Tensor) -> torch.Tensor:
     return torch.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], -1).float()
 
 
-def rigid(t: T, mirror: bool, a: float, sx: float, sz: float) -> T:
-    """A copy of the frame with one rigid bird's-eye-view transform of every
-    row (detections and tracklet histories alike): optional mirror x -> -x,
-    theta -> pi - theta, rotation by a about the camera y axis (x' = c x + s z,
-    z' = -s x + c z, theta' = theta + a), shift by (sx, sz); 2D boxes
-    re-projected with the sequence's P2."""
+def bev_move(b3: torch.Tensor, mirror: bool, a: float, sx: float, sz: float) -> torch.Tensor:
+    """One rigid bird's-eye-view transform of [..., 8] boxes: optional mirror
+    x -> -x, theta -> pi - theta, rotation by a about the camera y axis
+    (x' = c x + s z, z' = -s x + c z, theta' = theta + a), shift by (sx, sz)."""
     ca, sa = math.cos(a), math.sin(a)
+    b = b3.double()
+    x, z, th = b[..., 0], b[..., 2], b[..., 6]
+    b = b.clone()
+    if mirror:
+        x, th = -x, math.pi - th
+    b[..., 0] = ca * x + sa * z + sx
+    b[..., 2] = -sa * x + ca * z + sz
+    b[..., 6] = wrap_angle(th + a)
+    return b.float()
 
-    def move(b3: torch.Tensor) -> torch.Tensor:
-        b = b3.double()
-        x, z, th = b[..., 0], b[..., 2], b[..., 6]
-        b = b.clone()
-        if mirror:
-            x, th = -x, math.pi - th
-        b[..., 0] = ca * x + sa * z + sx
-        b[..., 2] = -sa * x + ca * z + sz
-        b[..., 6] = wrap_angle(th + a)
-        return b.float()
 
+def rigid(t: T, mirror: bool, a: float, sx: float, sz: float, p2: torch.Tensor = None) -> T:
+    """A copy of the frame with every row (detections and tracklet histories
+    alike) moved by ``bev_move``, 2D boxes re-projected with ``p2`` (default:
+    the frame's own camera)."""
     c = object.__new__(T)
     c.__dict__.update(t.__dict__)
-    c.det3, c.trk3 = move(t.det3), move(t.trk3)
-    c.det2, c.trk2 = project_2d(c.det3, t.p2), project_2d(c.trk3, t.p2)
+    c.det3, c.trk3 = bev_move(t.det3, mirror, a, sx, sz), bev_move(t.trk3, mirror, a, sx, sz)
+    p2 = t.p2 if p2 is None else p2
+    c.det2, c.trk2 = project_2d(c.det3, p2), project_2d(c.trk3, p2)
     return c
 
 
@@ -276,11 +278,11 @@ def augment(t: T, gen: torch.Generator, p: float, shift: float = 4.0) -> T:
                  (2 * float(u[3]) - 1) * shift, (2 * float(u[4]) - 1) * shift)
 
 
-def centre(t: T) -> torch.Tensor:
-    """Mean bird's-eye-view position (x, z) of a frame's detections and tracklets' last boxes."""
-    rows = [t.det3[:, [0, 2]]]
-    if t.len.numel():
-        rows.append(t.trk3[torch.arange(t.len.shape[0]), t.len - 1][:, [0, 2]])
+def centre(det3: torch.Tensor, trk3: torch.Tensor, lens: torch.Tensor) -> torch.Tensor:
+    """Mean bird's-eye-view position (x, z) of detections and tracklets' last boxes."""
+    rows = [det3[:, [0, 2]]]
+    if lens.numel():
+        rows.append(trk3[torch.arange(lens.shape[0]), lens - 1][:, [0, 2]])
     pts = torch.cat(rows)
     return pts.mean(0) if pts.shape[0] else torch.zeros(2)
 
@@ -304,16 +306,16 @@ def crowd(t: T, pool: List[T], gen: torch.Generator, p: float, guests: int, spre
         return t
     c = object.__new__(T)
     c.__dict__.update(t.__dict__)
-    here = centre(t)
+    here = centre(t.det3, t.trk3, t.len)
     for d, k in zip(draws, picks):
         g = pool[k]
         if g.det3.shape[0] + g.len.numel() == 0:
             continue
         mirror, a = float(d[0]) < 0.5, (2 * float(d[1]) - 1) * math.pi
-        shift = here + (2 * d[2:4].float() - 1) * spread - centre(rigid(g, mirror, a, 0.0, 0.0))
-        moved = rigid(g, mirror, a, float(shift[0]), float(shift[1]))
+        turned = centre(bev_move(g.det3, mirror, a, 0.0, 0.0), bev_move(g.trk3, mirror, a, 0.0, 0.0), g.len)
+        shift = here + (2 * d[2:4].float() - 1) * spread - turned
         # the guest's rows are seen through this frame's camera
-        moved.det2, moved.trk2 = project_2d(moved.det3, t.p2), project_2d(moved.trk3, t.p2)
+        moved = rigid(g, mirror, a, float(shift[0]), float(shift[1]), t.p2)
         ids = [c.gid, c.tgid, torch.zeros(1, dtype=torch.int64)]
         off = 1 + int(max(int(x.max()) for x in ids if x.numel()))
         c.det3, c.det2 = torch.cat([c.det3, moved.det3]), torch.cat([c.det2, moved.det2])
@@ -557,14 +559,17 @@ def train(cls: str, heads: List[str], seed: int, epochs: int, args, tr: Dict, lo
     gen = torch.Generator().manual_seed(seed)
     best = (float("inf"), 0, None)
     t0 = time.time()
+    def augmented(t: T) -> T:
+        t = crowd(t, data, gen, args.crowd, args.crowd_guests, args.crowd_spread)
+        t = truncate(augment(t, gen, args.augment, args.shift), gen, args.truncate)
+        return blind(t, gen, args.sel_blind)
+
     for ep in range(epochs):
         model.train()
         perm = torch.randperm(len(data), generator=gen).tolist()
         agg: Dict[str, float] = {}
         for batch in batches(data, perm, args.batch):
-            batch = [blind(truncate(augment(crowd(t, data, gen, args.crowd, args.crowd_guests, args.crowd_spread), gen, args.augment,
-                                            args.shift), gen, args.truncate), gen, args.sel_blind)
-                     for t in batch]
+            batch = [augmented(t) for t in batch]   # frame by frame: the random stream's order
             loss, terms = batch_loss(model, batch, TRAIN_GATE_M)
             opt.zero_grad()
             loss.backward()
@@ -634,10 +639,10 @@ def main():
     ap.add_argument("--sel-blind", type=float, default=0.0,
                     help="probability that a training frame's selection heads see no tracklet")
     ap.add_argument("--crowd", type=float, default=0.0,
-                    help="probability that a training frame also holds another training frame's objects")
+                    help="probability that a training frame also holds other training frames' objects")
     ap.add_argument("--crowd-guests", type=int, default=1, help="most other frames merged into one (--crowd)")
     ap.add_argument("--crowd-spread", type=float, default=3.0,
-                    help="half-range (m) of the offset between the two frames' centres (--crowd)")
+                    help="half-range (m) of the offset between the frame's centre and each guest's (--crowd)")
     ap.add_argument("--pool", default="", help="comma-separated other classes whose frames are trained on too")
     ap.add_argument("--max-frames", type=int, default=0, help="debug: train on the first K frames only")
     ap.add_argument("--meta", action="append", default=[], help="key=value overriding a tracker setting")
