@@ -5,8 +5,10 @@
 //! - [`Linear`] and [`Mlp`]: PyTorch `nn.Linear` stacks with ReLU between.
 //! - [`lstm::Lstm`]: stacked `nn.LSTM`, gate order i, f, g, o.
 //! - [`pointnet::PointNet`]: shared per-point MLP, max pool, head.
-//! - [`resnet::ResNet`]: torchvision BasicBlock ResNets of any depth/width.
+//! - [`resnet::ResNet`]: torchvision BasicBlock ResNets of any depth/width,
+//!   each convolution (BatchNorm folded, Winograd or im2col) from `conv`.
 
+mod conv;
 pub mod lstm;
 pub mod pointnet;
 pub mod resnet;
@@ -325,6 +327,21 @@ pub(crate) mod test_support {
     use safetensors::Dtype;
 
     use crate::engine::weights::TensorFile;
+
+    /// The tensors of a BatchNorm `prefix` over `c` channels that is the
+    /// identity once folded.
+    pub fn identity_batch_norm(prefix: &str, c: usize) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+        vec![
+            (format!("{prefix}.weight"), vec![c], vec![1.0; c]),
+            (format!("{prefix}.bias"), vec![c], vec![0.0; c]),
+            (format!("{prefix}.running_mean"), vec![c], vec![0.0; c]),
+            (
+                format!("{prefix}.running_var"),
+                vec![c],
+                vec![1.0 - 1e-5; c],
+            ),
+        ]
+    }
 
     pub fn file(tensors: &[(&str, Vec<usize>, Vec<f32>)]) -> TensorFile {
         let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
