@@ -9,6 +9,13 @@
 //! (same direction), come towards the ego vehicle in the left lane, stand
 //! parked along both kerbs, or turn (a yaw rate for a stretch of frames).
 //! Sizes follow KITTI's Car statistics (l 3.5-4.8, w 1.5-1.9, h 1.4-1.7 m).
+//! Cars are solid: a car whose path would come within 1 m of a car placed
+//! before it is redrawn (place and speed; its kind of motion stays), so no
+//! two boxes ever overlap, as on a real road. (Without that rule, 18 % of
+//! the default scene's boxes overlapped another car: parked cars drawn
+//! into one another and cars driving through each other, which no detector
+//! reports and which the learned tracker, whose GNN sums over every close
+//! neighbour, lost track of; see the README's demo section.)
 //! Calibration is KITTI's (2011_09_26 drive, tracking sequence 0000).
 //!
 //! Ground truth. A car is in a frame's ground truth when its whole image box
@@ -169,14 +176,21 @@ struct Car {
     turn: (usize, usize),
 }
 
-impl Car {
-    fn sample(rng: &mut Rng, config: &SceneConfig) -> Car {
-        let motion = match rng.below(10) {
+impl Motion {
+    /// 40 % straight, 20 % oncoming, 30 % parked, 10 % turning.
+    fn sample(rng: &mut Rng) -> Motion {
+        match rng.below(10) {
             0..=3 => Motion::Straight,
             4..=5 => Motion::Oncoming,
             6..=8 => Motion::Parked,
             _ => Motion::Turning,
-        };
+        }
+    }
+}
+
+impl Car {
+    /// A car of the given motion with a random size, place and speed.
+    fn sample(motion: Motion, rng: &mut Rng, config: &SceneConfig) -> Car {
         let l = rng.uniform(3.5, 4.8);
         let w = rng.uniform(1.5, 1.9);
         let h = rng.uniform(1.4, 1.7);
@@ -227,6 +241,26 @@ impl Car {
             yaw_rate,
             turn,
         }
+    }
+
+    /// The car's box in world coordinates in each of `frames` frames.
+    fn path(&self, frames: usize) -> Vec<Box3d> {
+        let mut car = self.clone();
+        (0..frames)
+            .map(|f| {
+                let b = Box3d {
+                    x: car.x,
+                    y: car.y,
+                    z: car.z,
+                    l: car.l,
+                    w: car.w,
+                    h: car.h,
+                    ry: car.ry,
+                };
+                car.advance(f);
+                b
+            })
+            .collect()
     }
 
     /// Advances one frame (frame index `f` to `f + 1`).
@@ -299,6 +333,50 @@ fn detection(frame: u32, box3d: Box3d, score: f64, calib: &Calib) -> Detection {
     }
 }
 
+/// Metres two cars always keep between them (their footprints grown by
+/// half of it on every side never overlap): parked cars stand at least
+/// this far apart bumper to bumper, and no car drives through another.
+const CLEARANCE: f64 = 1.0;
+
+/// Draws of a car before it is left out of the scene because every one
+/// of them would touch a car already placed.
+const CAR_ATTEMPTS: usize = 64;
+
+/// Whether two cars' paths (boxes frame by frame) ever come within
+/// [`CLEARANCE`] of each other.
+fn paths_touch(a: &[Box3d], b: &[Box3d]) -> bool {
+    // Footprints only: the same height and ground for both.
+    let footprint = |b: &Box3d| Box3d {
+        y: 0.0,
+        h: 1.0,
+        l: b.l + CLEARANCE,
+        w: b.w + CLEARANCE,
+        ..*b
+    };
+    a.iter().zip(b).any(|(p, q)| {
+        let reach = 0.5 * (p.l.hypot(p.w) + q.l.hypot(q.w)) + CLEARANCE;
+        (p.x - q.x).hypot(p.z - q.z) < reach && iou_3d(&footprint(p), &footprint(q)) > 0.0
+    })
+}
+
+/// The scene's cars, each with its motion and its world box frame by
+/// frame: the motions are drawn first, then each car's size, place and
+/// speed, redrawn up to [`CAR_ATTEMPTS`] times until its path keeps clear
+/// of every car placed before it (else the car is left out).
+fn place_cars(config: &SceneConfig, rng: &mut Rng) -> Vec<(Motion, Vec<Box3d>)> {
+    let motions: Vec<Motion> = (0..config.cars).map(|_| Motion::sample(rng)).collect();
+    let mut placed: Vec<(Motion, Vec<Box3d>)> = Vec::with_capacity(config.cars);
+    for motion in motions {
+        let fitting = (0..CAR_ATTEMPTS).find_map(|_| {
+            let path = Car::sample(motion, rng, config).path(config.frames);
+            let clear = placed.iter().all(|(_, other)| !paths_touch(&path, other));
+            clear.then_some((motion, path))
+        });
+        placed.extend(fitting);
+    }
+    placed
+}
+
 /// A car-sized box at a random visible place (for false positives).
 fn clutter_box(rng: &mut Rng) -> Box3d {
     let z = rng.uniform(6.0, 55.0);
@@ -329,8 +407,9 @@ impl Scene {
     pub fn generate(config: &SceneConfig) -> Scene {
         let calib = kitti_calib();
         let mut rng = Rng::new(config.seed);
-        let mut cars: Vec<Car> = (0..config.cars)
-            .map(|_| Car::sample(&mut rng, config))
+        let paths: Vec<Vec<Box3d>> = place_cars(config, &mut rng)
+            .into_iter()
+            .map(|(_, path)| path)
             .collect();
         // Ghosts: (box, frames left).
         let mut ghosts: Vec<(Box3d, usize)> = Vec::new();
@@ -340,15 +419,11 @@ impl Scene {
             let frame = f as u32;
             let mut gt = Vec::new();
             let mut dets: Vec<(Detection, Option<i64>)> = Vec::new();
-            for (id, car) in cars.iter().enumerate() {
+            for (id, path) in paths.iter().enumerate() {
                 let truth = Box3d {
-                    x: car.x,
-                    y: car.y,
-                    z: car.z - ego_z,
-                    l: car.l,
-                    w: car.w,
-                    h: car.h,
-                    ry: wrap(car.ry),
+                    z: path[f].z - ego_z,
+                    ry: wrap(path[f].ry),
+                    ..path[f]
                 };
                 let bbox2d = project_to_image(&truth, &calib.p2);
                 if !(3.0..=60.0).contains(&truth.z) || !inside_image(&bbox2d) {
@@ -413,9 +488,6 @@ impl Scene {
                 gt,
                 source,
             });
-            for car in &mut cars {
-                car.advance(f);
-            }
         }
         Scene {
             name: format!("demo-{}", config.seed),
@@ -573,19 +645,41 @@ mod tests {
     }
 
     #[test]
-    fn every_motion_kind_occurs() {
+    fn every_motion_kind_is_placed() {
         let config = SceneConfig::default();
-        let mut rng = Rng::new(config.seed);
-        let kinds: Vec<Motion> = (0..config.cars)
-            .map(|_| Car::sample(&mut rng, &config).motion)
-            .collect();
+        let placed = place_cars(&config, &mut Rng::new(config.seed));
+        assert_eq!(placed.len(), config.cars, "every car found a clear path");
         for kind in [
             Motion::Straight,
             Motion::Oncoming,
             Motion::Parked,
             Motion::Turning,
         ] {
-            assert!(kinds.contains(&kind), "{kind:?} missing");
+            assert!(placed.iter().any(|(m, _)| *m == kind), "{kind:?} missing");
+        }
+    }
+
+    /// Cars are solid: no ground-truth box of any frame overlaps another
+    /// (a detector never sees two cars in one place), over several seeds.
+    #[test]
+    fn no_two_cars_overlap() {
+        for seed in [SceneConfig::default().seed, 1, 2, 3] {
+            let scene = Scene::generate(&SceneConfig {
+                seed,
+                ..SceneConfig::default()
+            });
+            for (f, frame) in scene.frames.iter().enumerate() {
+                for (i, a) in frame.gt.iter().enumerate() {
+                    for b in &frame.gt[i + 1..] {
+                        let iou = iou_3d(&a.box3d, &b.box3d);
+                        assert_eq!(
+                            iou, 0.0,
+                            "seed {seed} frame {f}: cars {} and {}",
+                            a.track_id, b.track_id
+                        );
+                    }
+                }
+            }
         }
     }
 
