@@ -60,6 +60,11 @@ impl PackedFilters {
         self.outputs
     }
 
+    /// Values each output sums over (`k`).
+    pub fn inputs(&self) -> usize {
+        self.k
+    }
+
     /// The bias without its padding, `[outputs]`.
     pub fn bias(&self) -> &[f32] {
         &self.bias[..self.outputs]
@@ -85,6 +90,34 @@ impl PackedFilters {
             positions,
             y,
         });
+    }
+}
+
+/// The register tile of one block of output channels (`panel`, `[k][BLOCK]`,
+/// and `bias`) over [`ROW`] positions whose inputs are rows of `k` values
+/// (`rows[p][..k]`, e.g. one point's features each): `tile[p][c] =
+/// bias[c] + sum_k panel[k][c] rows[p][k]`, the same sums as
+/// [`PackedFilters::product`]'s.
+#[inline(always)]
+pub(crate) fn tile_rows<S: Simd>(
+    simd: S,
+    panel: &[f32],
+    rows: [&[f32]; ROW],
+    bias: &[f32; BLOCK],
+) -> [[f32; BLOCK]; ROW] {
+    let k = panel.len() / BLOCK;
+    let rows = rows.map(|row| &row[..k]);
+    tile(simd, panel, (0..k).map(|i| rows.map(|row| row[i])), bias)
+}
+
+impl PackedFilters {
+    /// The blocks of [`BLOCK`] output channels: each one's filters
+    /// `[k][BLOCK]` and bias, the last zero-padded.
+    pub(crate) fn blocks(&self) -> impl Iterator<Item = (&[f32], &[f32; BLOCK])> {
+        self.values
+            .chunks_exact((self.k * BLOCK).max(1))
+            .zip(self.bias.chunks_exact(BLOCK))
+            .map(|(panel, bias)| (panel, bias.try_into().expect("whole blocks")))
     }
 }
 
@@ -176,11 +209,10 @@ impl WithSimd for Product<'_> {
             let bias: &[f32; BLOCK] = bias.try_into().expect("whole blocks");
             let in_block = (channels - block * BLOCK).min(BLOCK);
             for (group, inputs) in packed.chunks_exact(k * ROW).enumerate() {
-                let tile = if S::F32_LANES * 2 == BLOCK {
-                    tile_vectors(simd, panel, inputs, bias)
-                } else {
-                    tile_lanes(panel, inputs, bias)
-                };
+                let steps = inputs
+                    .chunks_exact(ROW)
+                    .map(|x| <[f32; ROW]>::try_from(x).expect("ROW values"));
+                let tile = tile(simd, panel, steps, bias);
                 let first = group * ROW;
                 let count = (positions - first).min(ROW);
                 for (c, plane) in y[block * BLOCK * positions..]
@@ -197,21 +229,37 @@ impl WithSimd for Product<'_> {
     }
 }
 
-/// One register tile: [`ROW`] positions x [`BLOCK`] channels, two vectors
-/// per position.
+/// One register tile: [`ROW`] positions x [`BLOCK`] channels, `steps`
+/// giving the positions' inputs for each `k` in turn. Each sum is the bias
+/// followed by one fused multiply-add per `k`, in order.
+#[inline(always)]
+fn tile<S: Simd>(
+    simd: S,
+    panel: &[f32],
+    steps: impl Iterator<Item = [f32; ROW]>,
+    bias: &[f32; BLOCK],
+) -> [[f32; BLOCK]; ROW] {
+    if S::F32_LANES * 2 == BLOCK {
+        tile_vectors(simd, panel, steps, bias)
+    } else {
+        tile_lanes(panel, steps, bias)
+    }
+}
+
+/// [`tile`] with two vectors per position.
 #[inline(always)]
 fn tile_vectors<S: Simd>(
     simd: S,
     panel: &[f32],
-    inputs: &[f32],
+    steps: impl Iterator<Item = [f32; ROW]>,
     bias: &[f32; BLOCK],
 ) -> [[f32; BLOCK]; ROW] {
     let (b, _) = S::as_simd_f32s(bias);
     let mut acc = [[b[0], b[1]]; ROW];
     let (panel, _) = S::as_simd_f32s(panel);
-    for (w, x) in panel.chunks_exact(2).zip(inputs.chunks_exact(ROW)) {
+    for (w, x) in panel.chunks_exact(2).zip(steps) {
         let (low, high) = (w[0], w[1]);
-        for (acc, &x) in acc.iter_mut().zip(x) {
+        for (acc, &x) in acc.iter_mut().zip(&x) {
             let x = simd.splat_f32s(x);
             acc[0] = simd.mul_add_f32s(low, x, acc[0]);
             acc[1] = simd.mul_add_f32s(high, x, acc[1]);
@@ -229,10 +277,14 @@ fn tile_vectors<S: Simd>(
 /// [`tile_vectors`] on plain arrays (the same operations in the same
 /// order), for instruction sets without eight-lane vectors.
 #[inline(always)]
-fn tile_lanes(panel: &[f32], inputs: &[f32], bias: &[f32; BLOCK]) -> [[f32; BLOCK]; ROW] {
+fn tile_lanes(
+    panel: &[f32],
+    steps: impl Iterator<Item = [f32; ROW]>,
+    bias: &[f32; BLOCK],
+) -> [[f32; BLOCK]; ROW] {
     let mut tile = [*bias; ROW];
-    for (w, x) in panel.chunks_exact(BLOCK).zip(inputs.chunks_exact(ROW)) {
-        for (sums, &x) in tile.iter_mut().zip(x) {
+    for (w, x) in panel.chunks_exact(BLOCK).zip(steps) {
+        for (sums, &x) in tile.iter_mut().zip(&x) {
             for (s, &w) in sums.iter_mut().zip(w) {
                 *s = w.mul_add(x, *s);
             }

@@ -231,7 +231,7 @@ impl Model {
                 .get_mut()
                 .unwrap_or_else(|poisoned| poisoned.into_inner());
             if let Some(net) = &self.appearance3d {
-                net.reserve(&mut s.pointnet, shape.points);
+                net.reserve(&mut s.pointnet);
             }
         }
         ws.sized_for = Some(shape);
