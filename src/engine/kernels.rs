@@ -1,5 +1,5 @@
 //! Numeric kernels on caller-provided buffers: dense products on faer,
-//! im2col, pooling and ReLU. No kernel allocates.
+//! convolution and pooling windows, pooling and ReLU. No kernel allocates.
 //!
 //! Every product runs with `Par::Seq`: parallelism lives one level up, over
 //! objects, so each object's arithmetic (and so its bits) does not depend on
@@ -43,37 +43,6 @@ fn fill_rows_with_bias(y: &mut [f32], b: Option<&[f32]>, out: usize) -> Accum {
         }
         None => Accum::Replace,
     }
-}
-
-/// Channel-planar product: `y[c_out][p] = b[c_out] + sum_k w[c_out, k] * x[k][p]`
-/// for `positions` positions, where `x` holds `k` planes and `y` is a
-/// `positions x c_out` column-major view (column `c` is output plane `c`,
-/// possibly a row block of longer planes). This is a 1x1 convolution, and
-/// the GEMM of a convolution after im2col.
-pub fn planar_product_into(w: &[f32], b: Option<&[f32]>, x: &[f32], mut y: MatMut<'_, f32>) {
-    let (positions, c_out) = (y.nrows(), y.ncols());
-    if positions == 0 || c_out == 0 {
-        return;
-    }
-    let k = w.len() / c_out;
-    debug_assert_eq!(x.len(), k * positions);
-    let accum = match b {
-        Some(b) => {
-            for (c, &bias) in b.iter().enumerate().take(c_out) {
-                y.as_mut().col_mut(c).fill(bias);
-            }
-            Accum::Add
-        }
-        None => Accum::Replace,
-    };
-    matmul(
-        y,
-        accum,
-        MatRef::from_column_major_slice(x, positions, k),
-        MatRef::from_column_major_slice(w, k, c_out),
-        1.0f32,
-        Par::Seq,
-    );
 }
 
 /// Makes the calling thread's one-time allocation of faer's packing buffer
@@ -126,12 +95,6 @@ impl Window {
     pub fn patch_len(&self) -> usize {
         self.channels * self.kernel * self.kernel
     }
-
-    /// The (channel, kernel row, kernel column) of im2col row `index`.
-    pub fn tap(&self, index: usize) -> (usize, usize, usize) {
-        let k = self.kernel;
-        (index / (k * k), index / k % k, index % k)
-    }
 }
 
 /// Where the channel planes of a batch of images sit in a buffer: plane
@@ -162,48 +125,6 @@ impl Planes {
             images,
             channel_stride: plane,
             image_stride: channels * plane,
-        }
-    }
-}
-
-/// Writes plane `index` (one (channel, kernel row, kernel column) of
-/// [`Window::patch_len`]) of the im2col matrix of a batch: `images *
-/// out_h * out_w` values, image after image, zero where the window leaves
-/// the image. Followed by one [`planar_product_into`], the planes make a
-/// convolution of every image at once.
-pub fn im2col_plane(
-    x: &[f32],
-    window: Window,
-    planes: Planes,
-    (out_h, out_w): (usize, usize),
-    index: usize,
-    plane: &mut [f32],
-) {
-    let Window {
-        height,
-        width,
-        stride,
-        padding,
-        ..
-    } = window;
-    let (channel, ki, kj) = window.tap(index);
-    let positions = out_h * out_w;
-    debug_assert_eq!(plane.len(), planes.images * positions);
-    for (image, out) in plane.chunks_exact_mut(positions).enumerate() {
-        let start = channel * planes.channel_stride + image * planes.image_stride;
-        let source = &x[start..start + height * width];
-        for oi in 0..out_h {
-            let row = out[oi * out_w..(oi + 1) * out_w].iter_mut();
-            let yi = (oi * stride + ki).wrapping_sub(padding);
-            if yi >= height {
-                row.for_each(|v| *v = 0.0);
-                continue;
-            }
-            let source = &source[yi * width..(yi + 1) * width];
-            for (oj, v) in row.enumerate() {
-                let xj = (oj * stride + kj).wrapping_sub(padding);
-                *v = if xj < width { source[xj] } else { 0.0 };
-            }
         }
     }
 }
@@ -255,17 +176,6 @@ pub fn mean_planes(x: &[f32], positions: usize, y: &mut [f32]) {
 mod tests {
     use super::*;
 
-    /// [`planar_product_into`] of whole planes `y[c_out][positions]`.
-    fn planar_product(w: &[f32], b: Option<&[f32]>, x: &[f32], positions: usize, y: &mut [f32]) {
-        let c_out = y.len() / positions;
-        planar_product_into(
-            w,
-            b,
-            x,
-            MatMut::from_column_major_slice_mut(y, positions, c_out),
-        );
-    }
-
     #[test]
     fn linear_matches_hand_computation() {
         // w = [[1, 2, 3], [-1, 0, 2]], b = [0.5, -1]
@@ -277,54 +187,6 @@ mod tests {
         assert_eq!(y, [6.5, 0.0, 2.0, -2.0]);
         linear(&w, None, &x, 2, &mut y);
         assert_eq!(y, [6.0, 1.0, 1.5, -1.0]);
-    }
-
-    #[test]
-    fn planar_product_is_a_pointwise_convolution() {
-        // Two input channels over three positions, one output channel.
-        let x = [1.0, 2.0, 3.0, 10.0, 20.0, 30.0];
-        let w = [2.0, -0.5];
-        let mut y = [0.0; 3];
-        planar_product(&w, Some(&[1.0]), &x, 3, &mut y);
-        assert_eq!(y, [-2.0, -5.0, -8.0]);
-    }
-
-    #[test]
-    fn convolution_by_im2col_matches_direct_sum() {
-        // 1 channel 3x3 image, 2x2 kernel of ones, stride 1, padding 1:
-        // each output is the sum of the in-bounds pixels under the window.
-        let x: Vec<f32> = (1..=9).map(|v| v as f32).collect();
-        let window = Window {
-            channels: 1,
-            height: 3,
-            width: 3,
-            kernel: 2,
-            stride: 1,
-            padding: 1,
-        };
-        let (oh, ow) = window.output().unwrap();
-        assert_eq!((oh, ow), (4, 4));
-        let mut col = vec![f32::NAN; window.patch_len() * oh * ow];
-        for (index, plane) in col.chunks_exact_mut(oh * ow).enumerate() {
-            im2col_plane(
-                &x,
-                window,
-                Planes::channel_major(1, 9),
-                (oh, ow),
-                index,
-                plane,
-            );
-        }
-        let mut y = vec![0.0; oh * ow];
-        planar_product(&[1.0; 4], None, &col, oh * ow, &mut y);
-        #[rustfmt::skip]
-        let expected = [
-            1.0, 3.0, 5.0, 3.0,
-            5.0, 12.0, 16.0, 9.0,
-            11.0, 24.0, 28.0, 15.0,
-            7.0, 15.0, 17.0, 9.0,
-        ];
-        assert_eq!(y, expected);
     }
 
     #[test]

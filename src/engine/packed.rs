@@ -13,6 +13,7 @@
 //! position of its tile.
 
 use faer::traits::pulp::{Arch, Simd, WithSimd};
+use faer::MatMut;
 
 use super::kernels::{Planes, Window};
 
@@ -77,9 +78,21 @@ impl PackedFilters {
         if positions == 0 || y.is_empty() {
             return;
         }
+        let channels = y.len() / positions;
+        let y = MatMut::from_column_major_slice_mut(y, positions, channels);
+        self.product_into(first_channel, packed, y);
+    }
+
+    /// [`PackedFilters::product`] into the columns of `y` (positions x
+    /// channels from `first_channel`, each column contiguous), e.g. a block
+    /// of rows of a whole batch's output.
+    pub fn product_into(&self, first_channel: usize, packed: &[f32], y: MatMut<'_, f32>) {
+        let (positions, channels) = (y.nrows(), y.ncols());
+        if positions == 0 || channels == 0 {
+            return;
+        }
         debug_assert_eq!(first_channel % BLOCK, 0);
         debug_assert_eq!(packed.len(), positions.div_ceil(ROW) * ROW * self.k);
-        let channels = y.len() / positions;
         debug_assert!(first_channel + channels <= self.outputs);
         let blocks = first_channel / BLOCK..(first_channel + channels).div_ceil(BLOCK);
         Arch::new().dispatch(Product {
@@ -87,7 +100,6 @@ impl PackedFilters {
             bias: &self.bias[blocks.start * BLOCK..blocks.end * BLOCK],
             packed,
             k: self.k,
-            positions,
             y,
         });
     }
@@ -137,8 +149,8 @@ pub fn pack_group(x: &[f32], row_stride: usize, positions: usize, group: usize, 
 
 /// Group `group` of the im2col matrix of a batch (positions image after
 /// image, row by row), packed: `out` is its `[window.patch_len()][ROW]`,
-/// zero where a window leaves its image and past the last position: the
-/// values of `kernels::im2col_plane`, with no intermediate planes.
+/// zero where a window leaves its image and past the last position, with
+/// no intermediate planes.
 pub fn im2col_group(
     x: &[f32],
     window: Window,
@@ -164,8 +176,12 @@ pub fn im2col_group(
             );
         }
     }
-    for (index, row) in out.chunks_exact_mut(ROW).enumerate() {
-        let (channel, ki, kj) = window.tap(index);
+    // Rows in (channel, kernel row, kernel column) order, counted rather
+    // than divided out of the row index.
+    let k = window.kernel;
+    let taps = (0..window.channels)
+        .flat_map(|c| (0..k).flat_map(move |ki| (0..k).map(move |kj| (c, ki, kj))));
+    for (row, (channel, ki, kj)) in out.chunks_exact_mut(ROW).zip(taps) {
         let plane = channel * planes.channel_stride;
         for (value, &(image, top, left)) in row.iter_mut().zip(&origin) {
             let (yi, xj) = (top.wrapping_add(ki), left.wrapping_add(kj));
@@ -183,8 +199,8 @@ struct Product<'a> {
     bias: &'a [f32],
     packed: &'a [f32],
     k: usize,
-    positions: usize,
-    y: &'a mut [f32],
+    /// Positions x channels, each column contiguous.
+    y: MatMut<'a, f32>,
 }
 
 impl WithSimd for Product<'_> {
@@ -197,10 +213,9 @@ impl WithSimd for Product<'_> {
             bias,
             packed,
             k,
-            positions,
-            y,
+            mut y,
         } = self;
-        let channels = y.len() / positions;
+        let (positions, channels) = (y.nrows(), y.ncols());
         for (block, (panel, bias)) in filters
             .chunks_exact(k * BLOCK)
             .zip(bias.chunks_exact(BLOCK))
@@ -215,11 +230,13 @@ impl WithSimd for Product<'_> {
                 let tile = tile(simd, panel, steps, bias);
                 let first = group * ROW;
                 let count = (positions - first).min(ROW);
-                for (c, plane) in y[block * BLOCK * positions..]
-                    .chunks_exact_mut(positions)
-                    .take(in_block)
-                    .enumerate()
-                {
+                for c in 0..in_block {
+                    let plane = y
+                        .as_mut()
+                        .col_mut(block * BLOCK + c)
+                        .try_as_col_major_mut()
+                        .expect("columns are contiguous")
+                        .as_slice_mut();
                     for (value, sums) in plane[first..first + count].iter_mut().zip(&tile) {
                         *value = sums[c];
                     }

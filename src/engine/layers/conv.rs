@@ -1,12 +1,12 @@
 //! One convolution of a ResNet with its BatchNorm folded in, and how it
 //! computes: the stride-1 3x3 ones by Winograd (split over the pool by
-//! tile element), the others by im2col and a product (the stem image by
-//! image on faer, the rest in fixed chunks of output channels on
-//! `engine::packed`). Which path runs depends on the convolution and the
+//! tile element), the others by im2col and a product on `engine::packed`
+//! (the stem in fixed chunks of output positions, the rest in fixed chunks
+//! of output channels). Which path runs depends on the convolution and the
 //! batch's tile count, never on the thread count.
 
 use super::{grow, Linear, Params};
-use crate::engine::kernels::{self, Planes, Window};
+use crate::engine::kernels::{Planes, Window};
 use crate::engine::packed::{self, PackedFilters};
 use crate::engine::parallel;
 use crate::engine::winograd::{TileGrid, Variant};
@@ -101,44 +101,28 @@ enum ElementFilters<'a> {
 /// How a convolution's im2col product is split into tasks.
 #[derive(Clone, Copy)]
 pub(super) enum Split {
-    /// Image by image on faer, each product over every output channel:
-    /// the stem, whose whole-batch im2col planes (1 MB a crop) would not
-    /// stay in cache, and whose product ran 1.5x slower by chunks of 32
-    /// channels on faer. A product per image keeps the stem's output of a
-    /// crop independent of the crops it runs with.
-    ByImages,
-    /// By chunks of output channels on [`PackedFilters`], whose sums do
-    /// not depend on the batch either: every other convolution.
+    /// In chunks of [`POSITION_CHUNK`] output positions, each task packing
+    /// its own im2col groups and running every output channel on them:
+    /// the stem, whose whole-batch im2col (1 MB a crop) would not stay in
+    /// cache and whose 64 output channels make two channel chunks only, so
+    /// a lone crop's stem runs on the whole pool too.
+    ByPositions,
+    /// In chunks of [`CHANNEL_CHUNK`] output channels over the whole
+    /// batch's packed im2col: every other convolution.
     ByChannels,
 }
 
-/// The filters of a convolution's im2col product, `[c_out, c_in * k * k]`
-/// with the folded bias, as its [`Split`] reads them.
-enum Filters {
-    ByImages(Linear),
-    ByChannels(PackedFilters),
-}
-
-impl Filters {
-    fn outputs(&self) -> usize {
-        match self {
-            Filters::ByImages(filters) => filters.outputs(),
-            Filters::ByChannels(filters) => filters.outputs(),
-        }
-    }
-
-    /// The folded bias, `[c_out]`.
-    fn bias(&self) -> &[f32] {
-        match self {
-            Filters::ByImages(filters) => filters.bias().unwrap_or_default(),
-            Filters::ByChannels(filters) => filters.bias(),
-        }
-    }
-}
+/// Output positions per task of a [`Split::ByPositions`] convolution
+/// (a lone 84x84 crop's stem has 1,764: ten tasks). Fixed, so the tasks
+/// do not depend on the thread count; a position's sums never depend on
+/// the task it is in.
+const POSITION_CHUNK: usize = 32 * packed::ROW;
 
 /// A convolution with its BatchNorm folded in.
 pub(super) struct Conv {
-    filters: Filters,
+    /// `[c_out, c_in * k * k]` with the folded bias.
+    filters: PackedFilters,
+    split: Split,
     method: Method,
     channels: usize,
     size: usize,
@@ -191,14 +175,9 @@ impl Conv {
         } else {
             Method::Im2col
         };
-        let filters = match split {
-            Split::ByImages => Filters::ByImages(kernel),
-            Split::ByChannels => {
-                Filters::ByChannels(PackedFilters::new(kernel.weight(), kernel.bias(), outputs))
-            }
-        };
         Ok(Conv {
-            filters,
+            filters: PackedFilters::new(kernel.weight(), kernel.bias(), outputs),
+            split,
             method,
             channels,
             size,
@@ -278,32 +257,52 @@ impl Conv {
         };
         match winograd {
             Some(filters) => self.winograd(filters, x, planes, (h, w), scratch, y),
-            None => match &self.filters {
-                Filters::ByImages(filters) => {
-                    im2col_by_images(filters, x, planes, window, (oh, ow), &mut scratch.col, y)
-                }
-                Filters::ByChannels(filters) => {
-                    let k = window.patch_len();
-                    let groups = positions.div_ceil(packed::ROW);
-                    let packed = grow(&mut scratch.packed, groups * packed::ROW * k);
-                    let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
-                    let group_len = k * packed::ROW;
-                    if pointwise && planes == Planes::channel_major(planes.images, h * w) {
-                        parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
-                            packed::pack_group(x, positions, positions, group, out)
-                        });
-                    } else {
-                        parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
-                            packed::im2col_group(x, window, planes, (oh, ow), group, out)
+            None => {
+                let k = window.patch_len();
+                let group_len = k * packed::ROW;
+                let groups = positions.div_ceil(packed::ROW);
+                let packed = grow(&mut scratch.packed, groups * group_len);
+                let filters = &self.filters;
+                match self.split {
+                    Split::ByPositions => {
+                        let matrix =
+                            MatMut::from_column_major_slice_mut(y, positions, self.outputs());
+                        let chunk_groups = POSITION_CHUNK / packed::ROW;
+                        let work = POSITION_CHUNK * k * self.outputs();
+                        parallel::for_each_chunk_with_rows(
+                            packed,
+                            chunk_groups * group_len,
+                            matrix,
+                            POSITION_CHUNK,
+                            work,
+                            |task, packed, rows| {
+                                for (g, out) in packed.chunks_exact_mut(group_len).enumerate() {
+                                    let group = task * chunk_groups + g;
+                                    packed::im2col_group(x, window, planes, (oh, ow), group, out);
+                                }
+                                filters.product_into(0, packed, rows);
+                            },
+                        );
+                    }
+                    Split::ByChannels => {
+                        let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
+                        if pointwise && planes == Planes::channel_major(planes.images, h * w) {
+                            parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
+                                packed::pack_group(x, positions, positions, group, out)
+                            });
+                        } else {
+                            parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
+                                packed::im2col_group(x, window, planes, (oh, ow), group, out)
+                            });
+                        }
+                        let packed = &*packed;
+                        let chunk = CHANNEL_CHUNK * positions;
+                        parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
+                            filters.product(i * CHANNEL_CHUNK, packed, positions, y)
                         });
                     }
-                    let packed = &*packed;
-                    let chunk = CHANNEL_CHUNK * positions;
-                    parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
-                        filters.product(i * CHANNEL_CHUNK, packed, positions, y)
-                    });
                 }
-            },
+            }
         }
         (oh, ow)
     }
@@ -373,44 +372,6 @@ impl Conv {
     }
 }
 
-/// A convolution by im2col and products image by image, each image's
-/// planes and product one task writing its rows of every output plane.
-fn im2col_by_images(
-    filters: &Linear,
-    x: &[f32],
-    planes: Planes,
-    window: Window,
-    (oh, ow): (usize, usize),
-    col: &mut Vec<f32>,
-    y: &mut [f32],
-) {
-    let per_image = oh * ow;
-    let positions = planes.images * per_image;
-    let k = window.patch_len();
-    let col = grow(col, k * positions);
-    let (weight, bias) = (filters.weight(), filters.bias());
-    let matrix = MatMut::from_column_major_slice_mut(y, positions, filters.outputs());
-    let work = per_image * k * filters.outputs();
-    let one = Planes {
-        images: 1,
-        ..planes
-    };
-    parallel::for_each_chunk_with_rows(
-        col,
-        k * per_image,
-        matrix,
-        per_image,
-        work,
-        |image, col, rows| {
-            let x = &x[image * planes.image_stride..];
-            for (index, plane) in col.chunks_exact_mut(per_image).enumerate() {
-                kernels::im2col_plane(x, window, one, (oh, ow), index, plane);
-            }
-            kernels::planar_product_into(weight, bias, col, rows);
-        },
-    );
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -466,6 +427,7 @@ mod tests {
         (c_in, c_out): (usize, usize),
         (h, w): (usize, usize),
         (size, stride, padding): (usize, usize, usize),
+        split: Split,
     ) -> Conv {
         let mut tensors = vec![("c.weight", vec![c_out, c_in, size, size], weight.to_vec())];
         let norm = bn("n", c_out);
@@ -481,7 +443,7 @@ mod tests {
             "n",
             (size, stride, padding),
             (c_in, (h, w)),
-            Split::ByChannels,
+            split,
         )
         .unwrap()
     }
@@ -506,8 +468,7 @@ mod tests {
             let weight: Vec<f32> = (0..c_out * c_in * size * size)
                 .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
                 .collect();
-            let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry);
-            assert!(matches!(conv.filters, Filters::ByChannels(_)));
+            let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry, Split::ByChannels);
             check_against_definition(
                 &conv,
                 (&x, &weight),
@@ -519,6 +480,36 @@ mod tests {
         }
     }
 
+    /// A stem-like 7x7/2 and a 3x3/2 by chunks of positions: one image of
+    /// 15x15 outputs (225 positions: a whole chunk and a tail) and two
+    /// (three chunks, the middle one across both images), with a channel
+    /// tail past the last whole block.
+    #[test]
+    fn convolutions_by_position_chunks_match_the_definition() {
+        let (c_in, c_out, (h, w)) = (3, 2 * packed::BLOCK + 5, (30, 30));
+        const { assert!(15 * 15 > POSITION_CHUNK && 15 * 15 < 2 * POSITION_CHUNK) };
+        for geometry in [(7, 2, 3), (3, 2, 1)] {
+            let (size, _, _) = geometry;
+            let weight: Vec<f32> = (0..c_out * c_in * size * size)
+                .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
+                .collect();
+            let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry, Split::ByPositions);
+            for images in [1, 2] {
+                let x: Vec<f32> = (0..c_in * images * h * w)
+                    .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
+                    .collect();
+                check_against_definition(
+                    &conv,
+                    (&x, &weight),
+                    (c_in, c_out, images),
+                    (h, w),
+                    geometry,
+                    1e-4,
+                );
+            }
+        }
+    }
+
     /// A stride-1 3x3 on 11x11 maps: one image's 9 F(4x4) tiles run on
     /// the packed element products, two images' 18 on faer's.
     #[test]
@@ -527,7 +518,7 @@ mod tests {
         let weight: Vec<f32> = (0..c_out * c_in * 9)
             .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
             .collect();
-        let conv = conv_with(&weight, (c_in, c_out), (h, w), (3, 1, 1));
+        let conv = conv_with(&weight, (c_in, c_out), (h, w), (3, 1, 1), Split::ByChannels);
         let Method::Winograd(filters) = &conv.method else {
             panic!("a stride-1 3x3 convolution goes by Winograd");
         };

@@ -67,7 +67,7 @@ impl ResNet {
             &format!("{prefix}.bn1"),
             STEM,
             (IMAGE_CHANNELS, (crop_size, crop_size)),
-            Split::ByImages,
+            Split::ByPositions,
         )?;
         let mut channels = stem.outputs();
         let (sh, sw) = stem.output_size((crop_size, crop_size));
