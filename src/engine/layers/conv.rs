@@ -420,6 +420,28 @@ mod tests {
         }
     }
 
+    /// [`check_against_definition`] on a batch of one image and of two.
+    fn check_one_and_two_images(
+        conv: &Conv,
+        weight: &[f32],
+        (c_in, c_out): (usize, usize),
+        (h, w): (usize, usize),
+        geometry: (usize, usize, usize),
+        tolerance: f64,
+    ) {
+        for images in [1, 2] {
+            let x = test_values(c_in * images * h * w, (29, 31, 8.0, 1.9));
+            let shape = (c_in, c_out, images);
+            check_against_definition(conv, (&x, weight), shape, (h, w), geometry, tolerance);
+        }
+    }
+
+    /// `len` deterministic values `((i * a) % b) / d - shift`, a few
+    /// distinct ones of both signs.
+    fn test_values(len: usize, (a, b, d, shift): (usize, usize, f32, f32)) -> Vec<f32> {
+        (0..len).map(|i| ((i * a) % b) as f32 / d - shift).collect()
+    }
+
     /// A convolution `c` (BatchNorm `n`, the identity) with the given
     /// weight, loaded for `h x w` maps.
     fn conv_with(
@@ -462,12 +484,8 @@ mod tests {
             shapes.flat_map(|shape| geometries.into_iter().map(move |g| (shape, g)))
         {
             let (size, _, _) = geometry;
-            let x: Vec<f32> = (0..c_in * images * h * w)
-                .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
-                .collect();
-            let weight: Vec<f32> = (0..c_out * c_in * size * size)
-                .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
-                .collect();
+            let x = test_values(c_in * images * h * w, (29, 31, 8.0, 1.9));
+            let weight = test_values(c_out * c_in * size * size, (13, 19, 9.0, 1.0));
             let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry, Split::ByChannels);
             check_against_definition(
                 &conv,
@@ -490,23 +508,9 @@ mod tests {
         const { assert!(15 * 15 > POSITION_CHUNK && 15 * 15 < 2 * POSITION_CHUNK) };
         for geometry in [(7, 2, 3), (3, 2, 1)] {
             let (size, _, _) = geometry;
-            let weight: Vec<f32> = (0..c_out * c_in * size * size)
-                .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
-                .collect();
+            let weight = test_values(c_out * c_in * size * size, (13, 19, 9.0, 1.0));
             let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry, Split::ByPositions);
-            for images in [1, 2] {
-                let x: Vec<f32> = (0..c_in * images * h * w)
-                    .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
-                    .collect();
-                check_against_definition(
-                    &conv,
-                    (&x, &weight),
-                    (c_in, c_out, images),
-                    (h, w),
-                    geometry,
-                    1e-4,
-                );
-            }
+            check_one_and_two_images(&conv, &weight, (c_in, c_out), (h, w), geometry, 1e-4);
         }
     }
 
@@ -515,9 +519,7 @@ mod tests {
     #[test]
     fn winograd_on_few_tiles_matches_the_definition() {
         let (c_in, c_out, (h, w)) = (5, 2 * packed::BLOCK + 5, (11, 11));
-        let weight: Vec<f32> = (0..c_out * c_in * 9)
-            .map(|i| ((i * 13) % 19) as f32 / 9.0 - 1.0)
-            .collect();
+        let weight = test_values(c_out * c_in * 9, (13, 19, 9.0, 1.0));
         let conv = conv_with(&weight, (c_in, c_out), (h, w), (3, 1, 1), Split::ByChannels);
         let Method::Winograd(filters) = &conv.method else {
             panic!("a stride-1 3x3 convolution goes by Winograd");
@@ -531,19 +533,7 @@ mod tests {
             filters.for_tiles(18),
             Some(ElementFilters::Batched(_))
         ));
-        for images in [1, 2] {
-            let x: Vec<f32> = (0..c_in * images * h * w)
-                .map(|i| ((i * 29) % 31) as f32 / 8.0 - 1.9)
-                .collect();
-            // F(4x4)'s transforms round more than a direct sum.
-            check_against_definition(
-                &conv,
-                (&x, &weight),
-                (c_in, c_out, images),
-                (h, w),
-                (3, 1, 1),
-                2e-4,
-            );
-        }
+        // F(4x4)'s transforms round more than a direct sum.
+        check_one_and_two_images(&conv, &weight, (c_in, c_out), (h, w), (3, 1, 1), 2e-4);
     }
 }
