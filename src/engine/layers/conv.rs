@@ -53,7 +53,11 @@ struct WinogradFilters {
     /// ([`packed::ROW`]) but fewer than [`WINOGRAD_MIN_TILES`]: a lone
     /// crop's 11x11 maps (9 tiles of F(4x4)), where Winograd's 2.6x fewer
     /// multiplies outweigh reading 4x the filters. On the 6x6 and 3x3
-    /// maps (4 tiles and 1) the products would be mostly padding.
+    /// maps (4 tiles and 1) the products would be mostly padding. (F(2x2)
+    /// gives a lone 6x6 map 9 tiles, 1.7x fewer multiply-add slots than
+    /// im2col for 1.8x the filters; tried on packed products, a lone
+    /// crop's layer 3 took 7.13 against 7.47 ms at one thread and 4.25
+    /// against 4.16 at two, the whole crop no faster.)
     few_tiles: Option<Vec<PackedFilters>>,
 }
 
