@@ -216,34 +216,121 @@ impl WithSimd for Product<'_> {
             mut y,
         } = self;
         let (positions, channels) = (y.nrows(), y.ncols());
-        for (block, (panel, bias)) in filters
-            .chunks_exact(k * BLOCK)
-            .zip(bias.chunks_exact(BLOCK))
-            .enumerate()
-        {
-            let bias: &[f32; BLOCK] = bias.try_into().expect("whole blocks");
+        let mut write = |block: usize, first: usize, sums: &[[f32; BLOCK]]| {
+            let count = (positions - first).min(sums.len());
             let in_block = (channels - block * BLOCK).min(BLOCK);
-            for (group, inputs) in packed.chunks_exact(k * ROW).enumerate() {
+            for c in 0..in_block {
+                let plane = y
+                    .as_mut()
+                    .col_mut(block * BLOCK + c)
+                    .try_as_col_major_mut()
+                    .expect("columns are contiguous")
+                    .as_slice_mut();
+                for (value, sums) in plane[first..first + count].iter_mut().zip(sums) {
+                    *value = sums[c];
+                }
+            }
+        };
+        let groups = positions.div_ceil(ROW);
+        // A last group of at most HALF positions goes two blocks at a time
+        // on half-height tiles: the same sums, without the idle half.
+        let narrow_tail = (1..=HALF).contains(&(positions % ROW));
+        let wide = groups - usize::from(narrow_tail);
+        let whole = |bias: &[f32]| -> [f32; BLOCK] { bias.try_into().expect("whole blocks") };
+        let blocks = filters
+            .chunks_exact(k * BLOCK)
+            .zip(bias.chunks_exact(BLOCK));
+        for (block, (panel, bias)) in blocks.enumerate() {
+            let bias = &whole(bias);
+            for (group, inputs) in packed.chunks_exact(k * ROW).take(wide).enumerate() {
                 let steps = inputs
                     .chunks_exact(ROW)
                     .map(|x| <[f32; ROW]>::try_from(x).expect("ROW values"));
-                let tile = tile(simd, panel, steps, bias);
-                let first = group * ROW;
-                let count = (positions - first).min(ROW);
-                for c in 0..in_block {
-                    let plane = y
-                        .as_mut()
-                        .col_mut(block * BLOCK + c)
-                        .try_as_col_major_mut()
-                        .expect("columns are contiguous")
-                        .as_slice_mut();
-                    for (value, sums) in plane[first..first + count].iter_mut().zip(&tile) {
-                        *value = sums[c];
-                    }
+                write(block, group * ROW, &tile(simd, panel, steps, bias));
+            }
+        }
+        if narrow_tail {
+            let first = wide * ROW;
+            let inputs = &packed[wide * k * ROW..];
+            let steps = || {
+                inputs
+                    .chunks_exact(ROW)
+                    .map(|x| <[f32; HALF]>::try_from(&x[..HALF]).expect("HALF values"))
+            };
+            let pairs = filters.chunks(2 * k * BLOCK).zip(bias.chunks(2 * BLOCK));
+            for (pair, (panels, biases)) in pairs.enumerate() {
+                if biases.len() == 2 * BLOCK {
+                    let (low, high) = panels.split_at(k * BLOCK);
+                    let (low_bias, high_bias) = biases.split_at(BLOCK);
+                    let biases = [&whole(low_bias), &whole(high_bias)];
+                    let [a, b] = tile_pair(simd, [low, high], steps(), biases);
+                    write(2 * pair, first, &a);
+                    write(2 * pair + 1, first, &b);
+                } else {
+                    let padded =
+                        steps().map(|x| std::array::from_fn(|p| x.get(p).copied().unwrap_or(0.0)));
+                    let tile = tile(simd, panels, padded, &whole(biases));
+                    write(2 * pair, first, &tile[..HALF]);
                 }
             }
         }
     }
+}
+
+/// Positions of a half-height register tile ([`tile_pair`]).
+const HALF: usize = ROW / 2;
+
+/// Two blocks' register tiles over [`HALF`] positions at once: the sums of
+/// [`tile`] for those positions, in the same order, four vectors a
+/// position.
+#[inline(always)]
+fn tile_pair<S: Simd>(
+    simd: S,
+    panels: [&[f32]; 2],
+    steps: impl Iterator<Item = [f32; HALF]>,
+    biases: [&[f32; BLOCK]; 2],
+) -> [[[f32; BLOCK]; HALF]; 2] {
+    if S::F32_LANES * 2 != BLOCK {
+        let mut tiles = biases.map(|bias| [*bias; HALF]);
+        for ((w0, w1), x) in panels[0]
+            .chunks_exact(BLOCK)
+            .zip(panels[1].chunks_exact(BLOCK))
+            .zip(steps)
+        {
+            for (tile, w) in tiles.iter_mut().zip([w0, w1]) {
+                for (sums, &x) in tile.iter_mut().zip(&x) {
+                    for (s, &w) in sums.iter_mut().zip(w) {
+                        *s = w.mul_add(x, *s);
+                    }
+                }
+            }
+        }
+        return tiles;
+    }
+    let (b0, _) = S::as_simd_f32s(biases[0]);
+    let (b1, _) = S::as_simd_f32s(biases[1]);
+    let mut acc = [[b0[0], b0[1], b1[0], b1[1]]; HALF];
+    let (p0, _) = S::as_simd_f32s(panels[0]);
+    let (p1, _) = S::as_simd_f32s(panels[1]);
+    // Twelve accumulators, the three broadcast inputs and one filter
+    // vector at a time: AVX2's sixteen registers.
+    for ((w0, w1), x) in p0.chunks_exact(2).zip(p1.chunks_exact(2)).zip(steps) {
+        let x = x.map(|x| simd.splat_f32s(x));
+        for (j, w) in [w0[0], w0[1], w1[0], w1[1]].into_iter().enumerate() {
+            for (acc, &x) in acc.iter_mut().zip(&x) {
+                acc[j] = simd.mul_add_f32s(w, x, acc[j]);
+            }
+        }
+    }
+    let mut tiles = [[[0.0f32; BLOCK]; HALF]; 2];
+    for (p, acc) in acc.iter().enumerate() {
+        for (t, tile) in tiles.iter_mut().enumerate() {
+            let (low, high) = tile[p].split_at_mut(BLOCK / 2);
+            simd.partial_store_f32s(low, acc[2 * t]);
+            simd.partial_store_f32s(high, acc[2 * t + 1]);
+        }
+    }
+    tiles
 }
 
 /// One register tile: [`ROW`] positions x [`BLOCK`] channels, `steps`
@@ -347,6 +434,48 @@ mod tests {
                     (got - expected).abs() < 1e-5,
                     "channel {c} position {p}: {got} vs {expected}"
                 );
+            }
+        }
+    }
+
+    /// A last group of at most three positions runs on half-height tiles
+    /// two blocks at a time (and the odd block on a full tile): the same
+    /// bits as when those positions sit in a full group.
+    #[test]
+    fn narrow_tails_give_the_bits_of_full_groups() {
+        // 3 blocks (a pair and an odd one), k = 7.
+        let (outputs, k) = (3 * BLOCK, 7);
+        let weight: Vec<f32> = (0..outputs * k)
+            .map(|i| ((i * 37) % 23) as f32 / 7.0 - 1.5)
+            .collect();
+        let bias: Vec<f32> = (0..outputs).map(|c| c as f32 * 0.25 - 2.0).collect();
+        let filters = PackedFilters::new(&weight, Some(&bias), outputs);
+        let run = |positions: usize| {
+            // Position p's inputs do not depend on how many positions run.
+            let x: Vec<f32> = (0..k)
+                .flat_map(|i| {
+                    (0..positions).map(move |p| ((i * 11 + p * 5) % 17) as f32 / 5.0 - 1.0)
+                })
+                .collect();
+            let mut packed = vec![0.0; positions.div_ceil(ROW) * ROW * k];
+            for (group, out) in packed.chunks_exact_mut(k * ROW).enumerate() {
+                pack_group(&x, positions, positions, group, out);
+            }
+            let mut y = vec![f32::NAN; outputs * positions];
+            filters.product(0, &packed, positions, &mut y);
+            y
+        };
+        let full = run(18);
+        for positions in [1, 2, 3, 8, 15] {
+            let y = run(positions);
+            for c in 0..outputs {
+                for p in 0..positions {
+                    assert_eq!(
+                        y[c * positions + p].to_bits(),
+                        full[c * 18 + p].to_bits(),
+                        "{positions} positions: channel {c} position {p}"
+                    );
+                }
             }
         }
     }
