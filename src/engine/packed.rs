@@ -66,6 +66,15 @@ impl PackedFilters {
         self.k
     }
 
+    /// The blocks of [`BLOCK`] output channels: each one's filters
+    /// `[k][BLOCK]` and bias, the last zero-padded.
+    pub(crate) fn blocks(&self) -> impl Iterator<Item = (&[f32], &[f32; BLOCK])> {
+        self.values
+            .chunks_exact((self.k * BLOCK).max(1))
+            .zip(self.bias.chunks_exact(BLOCK))
+            .map(|(panel, bias)| (panel, bias.try_into().expect("whole blocks")))
+    }
+
     /// The bias without its padding, `[outputs]`.
     pub fn bias(&self) -> &[f32] {
         &self.bias[..self.outputs]
@@ -120,17 +129,6 @@ pub(crate) fn tile_rows<S: Simd>(
     let k = panel.len() / BLOCK;
     let rows = rows.map(|row| &row[..k]);
     tile(simd, panel, (0..k).map(|i| rows.map(|row| row[i])), bias)
-}
-
-impl PackedFilters {
-    /// The blocks of [`BLOCK`] output channels: each one's filters
-    /// `[k][BLOCK]` and bias, the last zero-padded.
-    pub(crate) fn blocks(&self) -> impl Iterator<Item = (&[f32], &[f32; BLOCK])> {
-        self.values
-            .chunks_exact((self.k * BLOCK).max(1))
-            .zip(self.bias.chunks_exact(BLOCK))
-            .map(|(panel, bias)| (panel, bias.try_into().expect("whole blocks")))
-    }
 }
 
 /// Group `group` of a `[k][positions]` matrix whose rows start
@@ -243,10 +241,11 @@ impl WithSimd for Product<'_> {
         for (block, (panel, bias)) in blocks.enumerate() {
             let bias = &whole(bias);
             for (group, inputs) in packed.chunks_exact(k * ROW).take(wide).enumerate() {
-                let steps = inputs
-                    .chunks_exact(ROW)
-                    .map(|x| <[f32; ROW]>::try_from(x).expect("ROW values"));
-                write(block, group * ROW, &tile(simd, panel, steps, bias));
+                write(
+                    block,
+                    group * ROW,
+                    &tile(simd, panel, packed_steps(inputs), bias),
+                );
             }
         }
         if narrow_tail {
@@ -267,14 +266,22 @@ impl WithSimd for Product<'_> {
                     write(2 * pair, first, &a);
                     write(2 * pair + 1, first, &b);
                 } else {
-                    let padded =
-                        steps().map(|x| std::array::from_fn(|p| x.get(p).copied().unwrap_or(0.0)));
-                    let tile = tile(simd, panels, padded, &whole(biases));
+                    // The odd last block on a full tile: the packed group
+                    // is already zero past its last position.
+                    let tile = tile(simd, panels, packed_steps(inputs), &whole(biases));
                     write(2 * pair, first, &tile[..HALF]);
                 }
             }
         }
     }
+}
+
+/// A packed group's inputs (`[k][ROW]`), step by step.
+#[inline(always)]
+fn packed_steps(inputs: &[f32]) -> impl Iterator<Item = [f32; ROW]> + '_ {
+    inputs
+        .chunks_exact(ROW)
+        .map(|x| <[f32; ROW]>::try_from(x).expect("ROW values"))
 }
 
 /// Positions of a half-height register tile ([`tile_pair`]).

@@ -137,13 +137,13 @@ pub(super) struct Conv {
 /// Buffers of a convolution besides its input and output.
 #[derive(Default)]
 pub(super) struct ConvScratch {
-    /// im2col planes or Winograd input tiles.
-    col: Vec<f32>,
+    /// Winograd input tiles.
+    tiles: Vec<f32>,
     /// Winograd's zero-padded input planes.
     padded: Vec<f32>,
     /// Winograd products.
     products: Vec<f32>,
-    /// im2col planes (or input planes, or Winograd tiles) packed for
+    /// im2col groups (or input planes, or Winograd tiles) packed for
     /// [`PackedFilters::product`].
     packed: Vec<f32>,
 }
@@ -328,7 +328,7 @@ impl Conv {
         let (c_in, c_out) = (self.channels, self.outputs());
         let padded_len = grid.padded_len();
         let padded = grow(&mut scratch.padded, c_in * padded_len);
-        let tiles = grow(&mut scratch.col, c_in * per_channel);
+        let tiles = grow(&mut scratch.tiles, c_in * per_channel);
         let products = grow(&mut scratch.products, c_out * per_channel);
         debug_assert_eq!(planes, Planes::channel_major(planes.images, h * w));
         let plane = planes.images * h * w;

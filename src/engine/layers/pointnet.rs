@@ -98,20 +98,22 @@ impl PointNet {
 
     /// Sizes `scratch` from the layer widths, so that
     /// [`PointNet::forward`] never grows a buffer (the per-point buffers
-    /// hold one group of points, whatever the cloud's size).
+    /// hold one chunk of points, whatever the cloud's size).
     pub fn reserve(&self, scratch: &mut PointNetScratch) {
-        let group = self.group_len();
-        grow(&mut scratch.a, group);
-        grow(&mut scratch.b, group);
+        let chunk = self.chunk_len();
+        grow(&mut scratch.a, chunk);
+        grow(&mut scratch.b, chunk);
         grow(&mut scratch.pooled, self.pooled_len());
         grow(&mut scratch.hidden, self.head_hidden.outputs());
     }
 
-    /// Values of one chunk's activations at the widest layer,
-    /// `[CHUNK_POINTS][width]`.
-    fn group_len(&self) -> usize {
-        let widest = self.point.iter().map(PackedFilters::outputs).max();
-        widest.unwrap_or(0).max(POINT_WIDTH) * CHUNK_POINTS
+    /// Values of one chunk's stored activations, `[CHUNK_POINTS][width]`
+    /// at the widest layer but the last (whose outputs go straight into
+    /// the max; the first layer reads the points themselves).
+    fn chunk_len(&self) -> usize {
+        let hidden = &self.point[..POINT_LAYERS - 1];
+        let widest = hidden.iter().map(PackedFilters::outputs).max();
+        widest.unwrap_or(0) * CHUNK_POINTS
     }
 
     /// The pooled feature padded to whole blocks of channels.
@@ -129,7 +131,7 @@ impl PointNet {
             pooled,
             hidden,
         } = scratch;
-        let group_len = self.group_len();
+        let chunk_len = self.chunk_len();
         let pooled = grow(pooled, self.pooled_len());
         // max over points of ReLU(v) is max(0, max over points of v): the
         // pool starts at 0 and the last layer's outputs go in as they are.
@@ -137,8 +139,8 @@ impl PointNet {
         Arch::new().dispatch(PerPoint {
             layers: &self.point,
             points,
-            a: grow(a, group_len),
-            b: grow(b, group_len),
+            a: grow(a, chunk_len),
+            b: grow(b, chunk_len),
             pooled,
         });
         let pooled = &pooled[..self.point[POINT_LAYERS - 1].outputs()];
