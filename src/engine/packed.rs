@@ -7,6 +7,12 @@
 //! operands on every call, which for a lone crop's weight-heavy layers
 //! costs a copy of the filters per product).
 //!
+//! A lone crop's last layers have 9 to 36 positions: each filter value
+//! serves only that many multiply-adds, so those products wait on memory.
+//! Tiles prefetch their filters ahead of the hardware, and a product over
+//! at most two groups runs in passes over `k` that read each chunk of
+//! filters from memory once for all its groups.
+//!
 //! Each output is its bias followed by one fused multiply-add per `k`, in
 //! order, written with `mul_add` (fused on every instruction set), so its
 //! bits depend neither on the thread count nor on the batch nor on the
@@ -14,6 +20,7 @@
 
 use faer::traits::pulp::{Arch, Simd, WithSimd};
 use faer::MatMut;
+use std::ops::Range;
 
 use super::kernels::{Planes, Window};
 
@@ -234,7 +241,57 @@ impl WithSimd for Product<'_> {
         // on half-height tiles: the same sums, without the idle half.
         let narrow_tail = (1..=HALF).contains(&(positions % ROW));
         let wide = groups - usize::from(narrow_tail);
+        let inputs = |group: usize, steps: Range<usize>| {
+            &packed[(group * k + steps.start) * ROW..(group * k + steps.end) * ROW]
+        };
         let whole = |bias: &[f32]| -> [f32; BLOCK] { bias.try_into().expect("whole blocks") };
+        let pairs = || filters.chunks(2 * k * BLOCK).zip(bias.chunks(2 * BLOCK));
+        if groups <= FEW_GROUPS {
+            // Few positions: each filter value serves at most 2 x ROW of
+            // them, so the filters stream from memory once, in chunks that
+            // every group (and the tail) finds in the L1 cache.
+            for (pair, (panels, biases)) in pairs().enumerate() {
+                let in_pair = biases.len() / BLOCK;
+                let bias: [[f32; BLOCK]; 2] =
+                    std::array::from_fn(|b| whole(&biases[b.min(in_pair - 1) * BLOCK..][..BLOCK]));
+                let mut sums = [bias.map(|bias| [bias; ROW]); FEW_GROUPS];
+                let mut half = bias.map(|bias| [bias; HALF]);
+                for start in (0..k).step_by(K_CHUNK) {
+                    let steps = start..(start + K_CHUNK).min(k);
+                    let panel: [&[f32]; 2] = std::array::from_fn(|b| {
+                        let block = &panels[b.min(in_pair - 1) * k * BLOCK..][..k * BLOCK];
+                        &block[steps.start * BLOCK..steps.end * BLOCK]
+                    });
+                    for (group, sums) in sums.iter_mut().enumerate().take(wide) {
+                        let x = inputs(group, steps.clone());
+                        for (sums, panel) in sums.iter_mut().zip(panel).take(in_pair) {
+                            tile_step(simd, sums, panel, packed_steps(x));
+                        }
+                    }
+                    if narrow_tail {
+                        let x = inputs(wide, steps);
+                        if in_pair == 2 {
+                            tile_pair_step(simd, &mut half, panel, half_steps(x));
+                        } else {
+                            // The odd last block on a full tile: the packed
+                            // group is already zero past its last position.
+                            tile_step(simd, &mut sums[wide][0], panel[0], packed_steps(x));
+                        }
+                    }
+                }
+                for (group, sums) in sums.iter().enumerate().take(groups) {
+                    for (b, sums) in sums.iter().enumerate().take(in_pair) {
+                        let sums = if group == wide && in_pair == 2 {
+                            &half[b][..]
+                        } else {
+                            sums
+                        };
+                        write(2 * pair + b, group * ROW, sums);
+                    }
+                }
+            }
+            return;
+        }
         let blocks = filters
             .chunks_exact(k * BLOCK)
             .zip(bias.chunks_exact(BLOCK));
@@ -249,31 +306,53 @@ impl WithSimd for Product<'_> {
             }
         }
         if narrow_tail {
-            let first = wide * ROW;
-            let inputs = &packed[wide * k * ROW..];
-            let steps = || {
-                inputs
-                    .chunks_exact(ROW)
-                    .map(|x| <[f32; HALF]>::try_from(&x[..HALF]).expect("HALF values"))
-            };
-            let pairs = filters.chunks(2 * k * BLOCK).zip(bias.chunks(2 * BLOCK));
-            for (pair, (panels, biases)) in pairs.enumerate() {
+            let x = inputs(wide, 0..k);
+            for (pair, (panels, biases)) in pairs().enumerate() {
                 if biases.len() == 2 * BLOCK {
                     let (low, high) = panels.split_at(k * BLOCK);
                     let (low_bias, high_bias) = biases.split_at(BLOCK);
-                    let biases = [&whole(low_bias), &whole(high_bias)];
-                    let [a, b] = tile_pair(simd, [low, high], steps(), biases);
-                    write(2 * pair, first, &a);
-                    write(2 * pair + 1, first, &b);
+                    let mut half = [[whole(low_bias); HALF], [whole(high_bias); HALF]];
+                    tile_pair_step(simd, &mut half, [low, high], half_steps(x));
+                    write(2 * pair, wide * ROW, &half[0]);
+                    write(2 * pair + 1, wide * ROW, &half[1]);
                 } else {
-                    // The odd last block on a full tile: the packed group
-                    // is already zero past its last position.
-                    let tile = tile(simd, panels, packed_steps(inputs), &whole(biases));
-                    write(2 * pair, first, &tile[..HALF]);
+                    // The odd last block on a full tile, as above.
+                    let tile = tile(simd, panels, packed_steps(x), &whole(biases));
+                    write(2 * pair, wide * ROW, &tile[..HALF]);
                 }
             }
         }
     }
+}
+
+/// Groups of positions (the tail's included) up to which a product runs
+/// in [`K_CHUNK`] passes over every group at once.
+const FEW_GROUPS: usize = 2;
+
+/// Steps of `k` per pass of a product over few groups: each pass reads a
+/// chunk of two blocks' filters (2 x 64 steps x 64 bytes) from memory once
+/// and finds it in the L1 cache for the other group and the tail. The
+/// partial sums wait in memory between passes, which leaves every sum's
+/// order, and so its bits, as it was.
+const K_CHUNK: usize = 64;
+
+/// How many filter steps (of 64 bytes) a tile asks the cache for ahead of
+/// its use: the hardware's own prefetch fetched a lone crop's layer-4
+/// filters at 11 GB/s of the 17 one core can read.
+const PREFETCH_STEPS: usize = 32;
+
+/// Asks the cache for the line at `at` ahead of its use. A hint: it never
+/// faults, reads nothing into the program, and changes no value.
+#[inline(always)]
+fn prefetch(at: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is only a hint to the cache; it cannot fault and
+    // has no effect on memory, whatever the address.
+    unsafe {
+        core::arch::x86_64::_mm_prefetch::<{ core::arch::x86_64::_MM_HINT_T0 }>(at.cast())
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = at;
 }
 
 /// A packed group's inputs (`[k][ROW]`), step by step.
@@ -284,21 +363,28 @@ fn packed_steps(inputs: &[f32]) -> impl Iterator<Item = [f32; ROW]> + '_ {
         .map(|x| <[f32; ROW]>::try_from(x).expect("ROW values"))
 }
 
-/// Positions of a half-height register tile ([`tile_pair`]).
+/// The first [`HALF`] positions of a packed group's inputs, step by step.
+#[inline(always)]
+fn half_steps(inputs: &[f32]) -> impl Iterator<Item = [f32; HALF]> + '_ {
+    inputs
+        .chunks_exact(ROW)
+        .map(|x| <[f32; HALF]>::try_from(&x[..HALF]).expect("HALF values"))
+}
+
+/// Positions of a half-height register tile ([`tile_pair_step`]).
 const HALF: usize = ROW / 2;
 
-/// Two blocks' register tiles over [`HALF`] positions at once: the sums of
-/// [`tile`] for those positions, in the same order, four vectors a
-/// position.
+/// Two blocks' register tiles over [`HALF`] positions at once, continuing
+/// the partial sums `tiles` (as [`tile_step`] would for each block, in the
+/// same order) with the filter steps `panels` (`[steps][BLOCK]` each).
 #[inline(always)]
-fn tile_pair<S: Simd>(
+fn tile_pair_step<S: Simd>(
     simd: S,
+    tiles: &mut [[[f32; BLOCK]; HALF]; 2],
     panels: [&[f32]; 2],
     steps: impl Iterator<Item = [f32; HALF]>,
-    biases: [&[f32; BLOCK]; 2],
-) -> [[[f32; BLOCK]; HALF]; 2] {
+) {
     if S::F32_LANES * 2 != BLOCK {
-        let mut tiles = biases.map(|bias| [*bias; HALF]);
         for ((w0, w1), x) in panels[0]
             .chunks_exact(BLOCK)
             .zip(panels[1].chunks_exact(BLOCK))
@@ -312,16 +398,26 @@ fn tile_pair<S: Simd>(
                 }
             }
         }
-        return tiles;
+        return;
     }
-    let (b0, _) = S::as_simd_f32s(biases[0]);
-    let (b1, _) = S::as_simd_f32s(biases[1]);
-    let mut acc = [[b0[0], b0[1], b1[0], b1[1]]; HALF];
+    let vectors = |sums: &[f32; BLOCK]| {
+        let (v, _) = S::as_simd_f32s(sums);
+        [v[0], v[1]]
+    };
+    let mut acc: [[S::f32s; 4]; HALF] = std::array::from_fn(|p| {
+        let ([a, b], [c, d]) = (vectors(&tiles[0][p]), vectors(&tiles[1][p]));
+        [a, b, c, d]
+    });
     let (p0, _) = S::as_simd_f32s(panels[0]);
     let (p1, _) = S::as_simd_f32s(panels[1]);
+    let mut ahead = panels.map(|p| p.as_ptr().wrapping_add(PREFETCH_STEPS * BLOCK));
     // Twelve accumulators, the three broadcast inputs and one filter
     // vector at a time: AVX2's sixteen registers.
     for ((w0, w1), x) in p0.chunks_exact(2).zip(p1.chunks_exact(2)).zip(steps) {
+        for at in &mut ahead {
+            prefetch(*at);
+            *at = at.wrapping_add(BLOCK);
+        }
         let x = x.map(|x| simd.splat_f32s(x));
         for (j, w) in [w0[0], w0[1], w1[0], w1[1]].into_iter().enumerate() {
             for (acc, &x) in acc.iter_mut().zip(&x) {
@@ -329,7 +425,6 @@ fn tile_pair<S: Simd>(
             }
         }
     }
-    let mut tiles = [[[0.0f32; BLOCK]; HALF]; 2];
     for (p, acc) in acc.iter().enumerate() {
         for (t, tile) in tiles.iter_mut().enumerate() {
             let (low, high) = tile[p].split_at_mut(BLOCK / 2);
@@ -337,7 +432,6 @@ fn tile_pair<S: Simd>(
             simd.partial_store_f32s(high, acc[2 * t + 1]);
         }
     }
-    tiles
 }
 
 /// One register tile: [`ROW`] positions x [`BLOCK`] channels, `steps`
@@ -350,25 +444,42 @@ fn tile<S: Simd>(
     steps: impl Iterator<Item = [f32; ROW]>,
     bias: &[f32; BLOCK],
 ) -> [[f32; BLOCK]; ROW] {
-    if S::F32_LANES * 2 == BLOCK {
-        tile_vectors(simd, panel, steps, bias)
-    } else {
-        tile_lanes(panel, steps, bias)
-    }
+    let mut tile = [*bias; ROW];
+    tile_step(simd, &mut tile, panel, steps);
+    tile
 }
 
-/// [`tile`] with two vectors per position.
+/// Continues a register tile's partial sums `tile` with the filter steps
+/// `panel` (`[steps][BLOCK]`): one fused multiply-add per step and sum, in
+/// order.
 #[inline(always)]
-fn tile_vectors<S: Simd>(
+fn tile_step<S: Simd>(
     simd: S,
+    tile: &mut [[f32; BLOCK]; ROW],
     panel: &[f32],
     steps: impl Iterator<Item = [f32; ROW]>,
-    bias: &[f32; BLOCK],
-) -> [[f32; BLOCK]; ROW] {
-    let (b, _) = S::as_simd_f32s(bias);
-    let mut acc = [[b[0], b[1]]; ROW];
+) {
+    if S::F32_LANES * 2 != BLOCK {
+        // The same operations in the same order on plain arrays, for
+        // instruction sets without eight-lane vectors.
+        for (w, x) in panel.chunks_exact(BLOCK).zip(steps) {
+            for (sums, &x) in tile.iter_mut().zip(&x) {
+                for (s, &w) in sums.iter_mut().zip(w) {
+                    *s = w.mul_add(x, *s);
+                }
+            }
+        }
+        return;
+    }
+    let mut acc = tile.map(|sums| {
+        let (v, _) = S::as_simd_f32s(&sums);
+        [v[0], v[1]]
+    });
+    let mut ahead = panel.as_ptr().wrapping_add(PREFETCH_STEPS * BLOCK);
     let (panel, _) = S::as_simd_f32s(panel);
     for (w, x) in panel.chunks_exact(2).zip(steps) {
+        prefetch(ahead);
+        ahead = ahead.wrapping_add(BLOCK);
         let (low, high) = (w[0], w[1]);
         for (acc, &x) in acc.iter_mut().zip(&x) {
             let x = simd.splat_f32s(x);
@@ -376,32 +487,11 @@ fn tile_vectors<S: Simd>(
             acc[1] = simd.mul_add_f32s(high, x, acc[1]);
         }
     }
-    let mut tile = [[0.0f32; BLOCK]; ROW];
     for (out, acc) in tile.iter_mut().zip(&acc) {
         let (low, high) = out.split_at_mut(BLOCK / 2);
         simd.partial_store_f32s(low, acc[0]);
         simd.partial_store_f32s(high, acc[1]);
     }
-    tile
-}
-
-/// [`tile_vectors`] on plain arrays (the same operations in the same
-/// order), for instruction sets without eight-lane vectors.
-#[inline(always)]
-fn tile_lanes(
-    panel: &[f32],
-    steps: impl Iterator<Item = [f32; ROW]>,
-    bias: &[f32; BLOCK],
-) -> [[f32; BLOCK]; ROW] {
-    let mut tile = [*bias; ROW];
-    for (w, x) in panel.chunks_exact(BLOCK).zip(steps) {
-        for (sums, &x) in tile.iter_mut().zip(&x) {
-            for (s, &w) in sums.iter_mut().zip(w) {
-                *s = w.mul_add(x, *s);
-            }
-        }
-    }
-    tile
 }
 
 #[cfg(test)]
@@ -411,9 +501,15 @@ mod tests {
     #[test]
     fn packed_product_matches_the_sum_in_order() {
         // 37 channels (two blocks and a tail), 13 positions (two groups
-        // and a tail), k = 5; expected values summed in f64 and compared
-        // within f32 rounding.
-        let (outputs, k, positions) = (37, 5, 13);
+        // and a tail) or 9 (few: one group and a tail), k = 5; expected
+        // values summed in f64 and compared within f32 rounding.
+        for positions in [13, 9] {
+            product_matches_the_sum_in_order(positions);
+        }
+    }
+
+    fn product_matches_the_sum_in_order(positions: usize) {
+        let (outputs, k) = (37, 5);
         let weight: Vec<f32> = (0..outputs * k)
             .map(|i| ((i * 37) % 23) as f32 / 7.0 - 1.5)
             .collect();
@@ -439,19 +535,20 @@ mod tests {
                 let got = f64::from(y[c * positions + p]);
                 assert!(
                     (got - expected).abs() < 1e-5,
-                    "channel {c} position {p}: {got} vs {expected}"
+                    "{positions} positions, channel {c} position {p}: {got} vs {expected}"
                 );
             }
         }
     }
 
     /// A last group of at most three positions runs on half-height tiles
-    /// two blocks at a time (and the odd block on a full tile): the same
-    /// bits as when those positions sit in a full group.
+    /// two blocks at a time (and the odd block on a full tile), and at
+    /// most two groups run in passes of K_CHUNK steps: the same bits as
+    /// when those positions sit in full groups of many.
     #[test]
-    fn narrow_tails_give_the_bits_of_full_groups() {
-        // 3 blocks (a pair and an odd one), k = 7.
-        let (outputs, k) = (3 * BLOCK, 7);
+    fn few_positions_and_narrow_tails_give_the_bits_of_full_groups() {
+        // 3 blocks (a pair and an odd one), k over two passes and a part.
+        let (outputs, k) = (3 * BLOCK, 2 * K_CHUNK + 7);
         let weight: Vec<f32> = (0..outputs * k)
             .map(|i| ((i * 37) % 23) as f32 / 7.0 - 1.5)
             .collect();
@@ -473,7 +570,7 @@ mod tests {
             y
         };
         let full = run(18);
-        for positions in [1, 2, 3, 8, 15] {
+        for positions in [1, 2, 3, 6, 8, 9, 12, 15] {
             let y = run(positions);
             for c in 0..outputs {
                 for p in 0..positions {
