@@ -147,8 +147,11 @@ pub fn pack_group(x: &[f32], row_stride: usize, positions: usize, group: usize, 
     let count = (positions - first).min(ROW);
     for (k, row) in out.chunks_exact_mut(ROW).enumerate() {
         let start = k * row_stride + first;
-        row[..count].copy_from_slice(&x[start..start + count]);
-        row[count..].fill(0.0);
+        // Value by value: `copy_from_slice` calls `memcpy` for every row
+        // of six, which took most of a lone crop's packing time.
+        for (i, value) in row.iter_mut().enumerate() {
+            *value = if i < count { x[start + i] } else { 0.0 };
+        }
     }
 }
 
