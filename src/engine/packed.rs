@@ -155,49 +155,77 @@ pub fn pack_group(x: &[f32], row_stride: usize, positions: usize, group: usize, 
     }
 }
 
-/// Group `group` of the im2col matrix of a batch (positions image after
-/// image, row by row), packed: `out` is its `[window.patch_len()][ROW]`,
-/// zero where a window leaves its image and past the last position, with
-/// no intermediate planes.
+/// Channel `channel`'s planes of a batch copied with `window.padding`
+/// zeros on every side (`out` is its `[images][h + 2p][w + 2p]`): with the
+/// channels one after another, every tap of every window lies inside them,
+/// and [`im2col_group`] reads them without a bounds test of its own.
+pub fn pad_channel(x: &[f32], window: Window, planes: Planes, channel: usize, out: &mut [f32]) {
+    let (h, w, p) = (window.height, window.width, window.padding);
+    let pw = w + 2 * p;
+    let padded_plane = (h + 2 * p) * pw;
+    for (image, out) in out.chunks_exact_mut(padded_plane).enumerate() {
+        let source = &x[channel * planes.channel_stride + image * planes.image_stride..][..h * w];
+        out[..p * pw].fill(0.0);
+        out[(h + p) * pw..].fill(0.0);
+        for (row, source) in out[p * pw..(h + p) * pw]
+            .chunks_exact_mut(pw)
+            .zip(source.chunks_exact(w))
+        {
+            row[..p].fill(0.0);
+            row[p..p + w].copy_from_slice(source);
+            row[p + w..].fill(0.0);
+        }
+    }
+}
+
+/// Group `group` of the im2col matrix of a batch of `images` (positions
+/// image after image, row by row) read from its [`pad_planes`] copy,
+/// packed: `out` is its `[window.patch_len()][ROW]`, zero past the last
+/// position, with no intermediate planes.
 pub fn im2col_group(
-    x: &[f32],
+    padded: &[f32],
     window: Window,
-    planes: Planes,
+    images: usize,
     (out_h, out_w): (usize, usize),
     group: usize,
     out: &mut [f32],
 ) {
-    let (stride, padding) = (window.stride, window.padding);
+    let (stride, p) = (window.stride, window.padding);
+    let pw = window.width + 2 * p;
+    let padded_plane = (window.height + 2 * p) * pw;
     let per_image = out_h * out_w;
-    let positions = planes.images * per_image;
-    // Each position's image start and its window's top-left corner
-    // (wrapping below zero, so one comparison finds both edges).
-    let mut origin = [(usize::MAX, 0usize, 0usize); ROW];
-    for (r, origin) in origin.iter_mut().enumerate() {
-        let p = group * ROW + r;
-        if p < positions {
-            let (image, at) = (p / per_image, p % per_image);
-            *origin = (
-                image * planes.image_stride,
-                (at / out_w * stride).wrapping_sub(padding),
-                (at % out_w * stride).wrapping_sub(padding),
-            );
-        }
+    let count = (images * per_image).saturating_sub(group * ROW).min(ROW);
+    // Where each position's window starts in its channel's padded planes.
+    let mut corner = [0usize; ROW];
+    for (r, corner) in corner.iter_mut().enumerate().take(count) {
+        let (image, at) = ((group * ROW + r) / per_image, (group * ROW + r) % per_image);
+        *corner = image * padded_plane + at / out_w * stride * pw + at % out_w * stride;
     }
-    // Rows in (channel, kernel row, kernel column) order, counted rather
-    // than divided out of the row index.
-    let k = window.kernel;
-    let taps = (0..window.channels)
-        .flat_map(|c| (0..k).flat_map(move |ki| (0..k).map(move |kj| (c, ki, kj))));
-    for (row, (channel, ki, kj)) in out.chunks_exact_mut(ROW).zip(taps) {
-        let plane = channel * planes.channel_stride;
-        for (value, &(image, top, left)) in row.iter_mut().zip(&origin) {
-            let (yi, xj) = (top.wrapping_add(ki), left.wrapping_add(kj));
-            *value = if image != usize::MAX && yi < window.height && xj < window.width {
-                x[plane + image + yi * window.width + xj]
-            } else {
-                0.0
-            };
+    // One output row of a stride-1 window: the six values of a tap lie
+    // side by side.
+    let side_by_side = count == ROW && stride == 1 && corner[ROW - 1] == corner[0] + ROW - 1;
+    let channel_len = images * padded_plane;
+    let mut rows = out.chunks_exact_mut(ROW);
+    for channel in 0..window.channels {
+        for ki in 0..window.kernel {
+            for kj in 0..window.kernel {
+                let Some(row) = rows.next() else { return };
+                let tap = channel * channel_len + ki * pw + kj;
+                if side_by_side {
+                    let row: &mut [f32; ROW] = row.try_into().expect("ROW values");
+                    *row = padded[tap + corner[0]..][..ROW]
+                        .try_into()
+                        .expect("ROW values");
+                } else {
+                    for (r, value) in row.iter_mut().enumerate() {
+                        *value = if r < count {
+                            padded[tap + corner[r]]
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+            }
         }
     }
 }

@@ -139,7 +139,7 @@ pub(super) struct Conv {
 pub(super) struct ConvScratch {
     /// Winograd input tiles.
     tiles: Vec<f32>,
-    /// Winograd's zero-padded input planes.
+    /// Zero-padded input planes (Winograd's, or those im2col reads).
     padded: Vec<f32>,
     /// Winograd products.
     products: Vec<f32>,
@@ -267,6 +267,22 @@ impl Conv {
                 let groups = positions.div_ceil(packed::ROW);
                 let packed = grow(&mut scratch.packed, groups * group_len);
                 let filters = &self.filters;
+                let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
+                let channel_major = planes == Planes::channel_major(planes.images, h * w);
+                // im2col reads a zero-padded copy, without bounds tests;
+                // channel-major planes without padding are their own.
+                let padded: &[f32] = if self.padding == 0 && channel_major {
+                    x
+                } else {
+                    let padded_plane = (h + 2 * self.padding) * (w + 2 * self.padding);
+                    let channel_len = planes.images * padded_plane;
+                    let padded = grow(&mut scratch.padded, self.channels * channel_len);
+                    parallel::for_each_chunk(padded, channel_len, channel_len, |c, out| {
+                        packed::pad_channel(x, window, planes, c, out)
+                    });
+                    padded
+                };
+                let images = planes.images;
                 match self.split {
                     Split::ByPositions => {
                         let matrix =
@@ -282,21 +298,27 @@ impl Conv {
                             |task, packed, rows| {
                                 for (g, out) in packed.chunks_exact_mut(group_len).enumerate() {
                                     let group = task * chunk_groups + g;
-                                    packed::im2col_group(x, window, planes, (oh, ow), group, out);
+                                    packed::im2col_group(
+                                        padded,
+                                        window,
+                                        images,
+                                        (oh, ow),
+                                        group,
+                                        out,
+                                    );
                                 }
                                 filters.product_into(0, packed, rows);
                             },
                         );
                     }
                     Split::ByChannels => {
-                        let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
-                        if pointwise && planes == Planes::channel_major(planes.images, h * w) {
+                        if pointwise && channel_major {
                             parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
                                 packed::pack_group(x, positions, positions, group, out)
                             });
                         } else {
                             parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
-                                packed::im2col_group(x, window, planes, (oh, ow), group, out)
+                                packed::im2col_group(padded, window, images, (oh, ow), group, out)
                             });
                         }
                         let packed = &*packed;
