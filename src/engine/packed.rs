@@ -135,7 +135,9 @@ pub(crate) fn tile_rows<S: Simd>(
 ) -> [[f32; BLOCK]; ROW] {
     let k = panel.len() / BLOCK;
     let rows = rows.map(|row| &row[..k]);
-    tile(simd, panel, (0..k).map(|i| rows.map(|row| row[i])), bias)
+    // PointNet's filters are small and stay in cache: no prefetch (it
+    // cost 3 % there).
+    tile::<S, false>(simd, panel, (0..k).map(|i| rows.map(|row| row[i])), bias)
 }
 
 /// Group `group` of a `[k][positions]` matrix whose rows start
@@ -296,7 +298,7 @@ impl WithSimd for Product<'_> {
                     for (group, sums) in sums.iter_mut().enumerate().take(wide) {
                         let x = inputs(group, steps.clone());
                         for (sums, panel) in sums.iter_mut().zip(panel).take(in_pair) {
-                            tile_step(simd, sums, panel, packed_steps(x));
+                            tile_step::<S, true>(simd, sums, panel, packed_steps(x));
                         }
                     }
                     if narrow_tail {
@@ -306,7 +308,12 @@ impl WithSimd for Product<'_> {
                         } else {
                             // The odd last block on a full tile: the packed
                             // group is already zero past its last position.
-                            tile_step(simd, &mut sums[wide][0], panel[0], packed_steps(x));
+                            tile_step::<S, true>(
+                                simd,
+                                &mut sums[wide][0],
+                                panel[0],
+                                packed_steps(x),
+                            );
                         }
                     }
                 }
@@ -332,7 +339,7 @@ impl WithSimd for Product<'_> {
                 write(
                     block,
                     group * ROW,
-                    &tile(simd, panel, packed_steps(inputs), bias),
+                    &tile::<S, true>(simd, panel, packed_steps(inputs), bias),
                 );
             }
         }
@@ -348,7 +355,7 @@ impl WithSimd for Product<'_> {
                     write(2 * pair + 1, wide * ROW, &half[1]);
                 } else {
                     // The odd last block on a full tile, as above.
-                    let tile = tile(simd, panels, packed_steps(x), &whole(biases));
+                    let tile = tile::<S, true>(simd, panels, packed_steps(x), &whole(biases));
                     write(2 * pair, wide * ROW, &tile[..HALF]);
                 }
             }
@@ -467,50 +474,65 @@ fn tile_pair_step<S: Simd>(
 
 /// One register tile: [`ROW`] positions x [`BLOCK`] channels, `steps`
 /// giving the positions' inputs for each `k` in turn. Each sum is the bias
-/// followed by one fused multiply-add per `k`, in order.
+/// followed by one fused multiply-add per `k`, in order; `PREFETCH` asks
+/// for the filters ahead ([`PREFETCH_STEPS`]).
 #[inline(always)]
-fn tile<S: Simd>(
+fn tile<S: Simd, const PREFETCH: bool>(
     simd: S,
     panel: &[f32],
     steps: impl Iterator<Item = [f32; ROW]>,
     bias: &[f32; BLOCK],
 ) -> [[f32; BLOCK]; ROW] {
     let mut tile = [*bias; ROW];
-    tile_step(simd, &mut tile, panel, steps);
+    if S::F32_LANES * 2 != BLOCK {
+        lane_steps(&mut tile, panel, steps);
+        return tile;
+    }
+    // Accumulators straight from the bias (through memory, PointNet's
+    // short tiles ran 4 % slower).
+    let (b, _) = S::as_simd_f32s(bias);
+    let mut acc = [[b[0], b[1]]; ROW];
+    vector_steps::<S, PREFETCH>(simd, &mut acc, panel, steps);
+    store(simd, &acc, &mut tile);
     tile
 }
 
 /// Continues a register tile's partial sums `tile` with the filter steps
-/// `panel` (`[steps][BLOCK]`): one fused multiply-add per step and sum, in
-/// order.
+/// `panel` (`[steps][BLOCK]`), as [`tile`] would.
 #[inline(always)]
-fn tile_step<S: Simd>(
+fn tile_step<S: Simd, const PREFETCH: bool>(
     simd: S,
     tile: &mut [[f32; BLOCK]; ROW],
     panel: &[f32],
     steps: impl Iterator<Item = [f32; ROW]>,
 ) {
     if S::F32_LANES * 2 != BLOCK {
-        // The same operations in the same order on plain arrays, for
-        // instruction sets without eight-lane vectors.
-        for (w, x) in panel.chunks_exact(BLOCK).zip(steps) {
-            for (sums, &x) in tile.iter_mut().zip(&x) {
-                for (s, &w) in sums.iter_mut().zip(w) {
-                    *s = w.mul_add(x, *s);
-                }
-            }
-        }
+        lane_steps(tile, panel, steps);
         return;
     }
     let mut acc = tile.map(|sums| {
         let (v, _) = S::as_simd_f32s(&sums);
         [v[0], v[1]]
     });
+    vector_steps::<S, PREFETCH>(simd, &mut acc, panel, steps);
+    store(simd, &acc, tile);
+}
+
+/// The steps of a tile with two vectors per position.
+#[inline(always)]
+fn vector_steps<S: Simd, const PREFETCH: bool>(
+    simd: S,
+    acc: &mut [[S::f32s; 2]; ROW],
+    panel: &[f32],
+    steps: impl Iterator<Item = [f32; ROW]>,
+) {
     let mut ahead = panel.as_ptr().wrapping_add(PREFETCH_STEPS * BLOCK);
     let (panel, _) = S::as_simd_f32s(panel);
     for (w, x) in panel.chunks_exact(2).zip(steps) {
-        prefetch(ahead);
-        ahead = ahead.wrapping_add(BLOCK);
+        if PREFETCH {
+            prefetch(ahead);
+            ahead = ahead.wrapping_add(BLOCK);
+        }
         let (low, high) = (w[0], w[1]);
         for (acc, &x) in acc.iter_mut().zip(&x) {
             let x = simd.splat_f32s(x);
@@ -518,10 +540,31 @@ fn tile_step<S: Simd>(
             acc[1] = simd.mul_add_f32s(high, x, acc[1]);
         }
     }
-    for (out, acc) in tile.iter_mut().zip(&acc) {
+}
+
+#[inline(always)]
+fn store<S: Simd>(simd: S, acc: &[[S::f32s; 2]; ROW], tile: &mut [[f32; BLOCK]; ROW]) {
+    for (out, acc) in tile.iter_mut().zip(acc) {
         let (low, high) = out.split_at_mut(BLOCK / 2);
         simd.partial_store_f32s(low, acc[0]);
         simd.partial_store_f32s(high, acc[1]);
+    }
+}
+
+/// The steps of a tile on plain arrays (the same operations in the same
+/// order), for instruction sets without eight-lane vectors.
+#[inline(always)]
+fn lane_steps(
+    tile: &mut [[f32; BLOCK]; ROW],
+    panel: &[f32],
+    steps: impl Iterator<Item = [f32; ROW]>,
+) {
+    for (w, x) in panel.chunks_exact(BLOCK).zip(steps) {
+        for (sums, &x) in tile.iter_mut().zip(&x) {
+            for (s, &w) in sums.iter_mut().zip(w) {
+                *s = w.mul_add(x, *s);
+            }
+        }
     }
 }
 
