@@ -181,9 +181,9 @@ pub fn pad_channel(x: &[f32], window: Window, planes: Planes, channel: usize, ou
 }
 
 /// Group `group` of the im2col matrix of a batch of `images` (positions
-/// image after image, row by row) read from its [`pad_planes`] copy,
-/// packed: `out` is its `[window.patch_len()][ROW]`, zero past the last
-/// position, with no intermediate planes.
+/// image after image, row by row) read from its channels' [`pad_channel`]
+/// copies, packed: `out` is its `[window.patch_len()][ROW]`, zero past the
+/// last position, with no intermediate planes.
 pub fn im2col_group(
     padded: &[f32],
     window: Window,
