@@ -135,8 +135,7 @@ pub(crate) fn tile_rows<S: Simd>(
 ) -> [[f32; BLOCK]; ROW] {
     let k = panel.len() / BLOCK;
     let rows = rows.map(|row| &row[..k]);
-    // PointNet's filters are small and stay in cache: no prefetch (it
-    // cost 3 % there).
+    // PointNet's filters are small and stay in cache: nothing to prefetch.
     tile::<S, false>(simd, panel, (0..k).map(|i| rows.map(|row| row[i])), bias)
 }
 
@@ -284,6 +283,7 @@ impl WithSimd for Product<'_> {
             // them, so the filters stream from memory once, in chunks that
             // every group (and the tail) finds in the L1 cache.
             for (pair, (panels, biases)) in pairs().enumerate() {
+                // An odd last block fills both slots; only the first is read.
                 let in_pair = biases.len() / BLOCK;
                 let bias: [[f32; BLOCK]; 2] =
                     std::array::from_fn(|b| whole(&biases[b.min(in_pair - 1) * BLOCK..][..BLOCK]));
@@ -438,12 +438,8 @@ fn tile_pair_step<S: Simd>(
         }
         return;
     }
-    let vectors = |sums: &[f32; BLOCK]| {
-        let (v, _) = S::as_simd_f32s(sums);
-        [v[0], v[1]]
-    };
     let mut acc: [[S::f32s; 4]; HALF] = std::array::from_fn(|p| {
-        let ([a, b], [c, d]) = (vectors(&tiles[0][p]), vectors(&tiles[1][p]));
+        let ([a, b], [c, d]) = (vectors::<S>(&tiles[0][p]), vectors::<S>(&tiles[1][p]));
         [a, b, c, d]
     });
     let (p0, _) = S::as_simd_f32s(panels[0]);
@@ -510,10 +506,7 @@ fn tile_step<S: Simd, const PREFETCH: bool>(
         lane_steps(tile, panel, steps);
         return;
     }
-    let mut acc = tile.map(|sums| {
-        let (v, _) = S::as_simd_f32s(&sums);
-        [v[0], v[1]]
-    });
+    let mut acc = tile.map(|sums| vectors::<S>(&sums));
     vector_steps::<S, PREFETCH>(simd, &mut acc, panel, steps);
     store(simd, &acc, tile);
 }
@@ -540,6 +533,13 @@ fn vector_steps<S: Simd, const PREFETCH: bool>(
             acc[1] = simd.mul_add_f32s(high, x, acc[1]);
         }
     }
+}
+
+/// One position's partial sums as two vectors.
+#[inline(always)]
+fn vectors<S: Simd>(sums: &[f32; BLOCK]) -> [S::f32s; 2] {
+    let (v, _) = S::as_simd_f32s(sums);
+    [v[0], v[1]]
 }
 
 #[inline(always)]
