@@ -129,38 +129,76 @@ impl Planes {
     }
 }
 
-/// Max pooling of a CHW image; padded positions never win (as PyTorch pads
-/// with negative infinity).
-pub fn max_pool(x: &[f32], window: Window, out_h: usize, out_w: usize, y: &mut [f32]) {
-    let Window {
-        height,
-        width,
-        kernel,
-        stride,
-        padding,
-        ..
-    } = window;
-    for (channel, out) in x
-        .chunks_exact(height * width)
-        .zip(y.chunks_exact_mut(out_h * out_w))
+/// The input rows (or columns) that the window of output row (or column)
+/// `o` covers, padding left out.
+fn covered(o: usize, window: &Window, len: usize) -> std::ops::Range<usize> {
+    let first = o * window.stride;
+    let end = (first + window.kernel)
+        .saturating_sub(window.padding)
+        .min(len);
+    first.saturating_sub(window.padding).min(end)..end
+}
+
+/// The maximum of `values`, negative infinity for none; a NaN loses to any
+/// number, as in [`f32::max`].
+fn maximum(values: &[f32]) -> f32 {
+    values
+        .iter()
+        .fold(f32::NEG_INFINITY, |best, &v| best.max(v))
+}
+
+/// A max pool's first pass, in place on one plane: row `oi` becomes, for
+/// every column, the maximum of the input rows that output row `oi`'s
+/// windows cover. Rows first because they go a whole row at a time
+/// (vectorised); the strided pass over columns ([`max_pool_columns`]) is
+/// then left a third of the values. Every row is read before it is
+/// overwritten when `padding < stride` (ResNet's 3/2/1 pool). Padded rows
+/// never win, as PyTorch pads with negative infinity.
+pub fn max_pool_rows(plane: &mut [f32], window: Window, out_h: usize) {
+    let width = window.width;
+    debug_assert!(
+        window.padding < window.stride,
+        "a row would be overwritten before it is read"
+    );
+    for oi in 0..out_h {
+        let rows = covered(oi, &window, window.height);
+        let (front, back) = plane.split_at_mut((oi + 1) * width);
+        let row = &mut front[oi * width..];
+        if rows.is_empty() {
+            row.fill(f32::NEG_INFINITY);
+            continue;
+        }
+        // rows.start >= oi (padding < stride): this row or a later one.
+        let later = |r: usize| &back[(r - oi - 1) * width..][..width];
+        if rows.start > oi {
+            row.copy_from_slice(later(rows.start));
+        }
+        for v in row.iter_mut() {
+            *v = f32::NEG_INFINITY.max(*v);
+        }
+        for r in rows.start + 1..rows.end {
+            max_into(row, later(r));
+        }
+    }
+}
+
+/// A max pool's second pass: each output value is the maximum of the
+/// columns its window covers in the rows [`max_pool_rows`] left. Together
+/// they give the maximum of each window as one pass over all its values
+/// would (max is exact in any order).
+pub fn max_pool_columns(
+    rows: &[f32],
+    window: Window,
+    (out_h, out_w): (usize, usize),
+    y: &mut [f32],
+) {
+    for (row, out) in rows
+        .chunks_exact(window.width)
+        .take(out_h)
+        .zip(y.chunks_exact_mut(out_w))
     {
-        for oi in 0..out_h {
-            for oj in 0..out_w {
-                let mut best = f32::NEG_INFINITY;
-                for ki in 0..kernel {
-                    let yi = (oi * stride + ki).wrapping_sub(padding);
-                    if yi >= height {
-                        continue;
-                    }
-                    for kj in 0..kernel {
-                        let xj = (oj * stride + kj).wrapping_sub(padding);
-                        if xj < width {
-                            best = best.max(channel[yi * width + xj]);
-                        }
-                    }
-                }
-                out[oi * out_w + oj] = best;
-            }
+        for (oj, value) in out.iter_mut().enumerate() {
+            *value = maximum(&row[covered(oj, &window, window.width)]);
         }
     }
 }
@@ -223,8 +261,50 @@ mod tests {
         };
         let (oh, ow) = window.output().unwrap();
         let mut y = [0.0; 4];
-        max_pool(&x, window, oh, ow, &mut y);
+        let mut plane = x;
+        max_pool_rows(&mut plane, window, oh);
+        max_pool_columns(&plane, window, (oh, ow), &mut y);
         assert_eq!(y, [-1.0, -2.0, -4.0, -5.0]);
+    }
+
+    #[test]
+    fn two_pass_max_pool_is_the_maximum_over_each_window() {
+        // Odd and even sides, negative values (so zero padding would win
+        // if it were counted) and a NaN, which loses to any number.
+        for (height, width) in [(9, 8), (8, 9), (1, 1), (2, 5)] {
+            let window = Window {
+                channels: 1,
+                height,
+                width,
+                kernel: 3,
+                stride: 2,
+                padding: 1,
+            };
+            let x: Vec<f32> = (0..height * width)
+                .map(|i| -((i * 37 % 23) as f32) - 0.5)
+                .collect();
+            let mut plane = x.clone();
+            plane[width.min(height * width - 1)] = f32::NAN;
+            let with_nan = plane.clone();
+            let (oh, ow) = window.output().unwrap();
+            let mut y = vec![0.0; oh * ow];
+            max_pool_rows(&mut plane, window, oh);
+            max_pool_columns(&plane, window, (oh, ow), &mut y);
+            for oi in 0..oh {
+                for oj in 0..ow {
+                    let mut best = f32::NEG_INFINITY;
+                    for i in (2 * oi).saturating_sub(1)..(2 * oi + 2).min(height) {
+                        for j in (2 * oj).saturating_sub(1)..(2 * oj + 2).min(width) {
+                            let v = with_nan[i * width + j];
+                            if v > best {
+                                best = v;
+                            }
+                        }
+                    }
+                    assert_eq!(y[oi * ow + oj], best, "{height}x{width} at ({oi}, {oj})");
+                }
+            }
+        }
     }
 
     #[test]

@@ -7,7 +7,7 @@
 
 use super::{grow, Linear, Params};
 use crate::engine::kernels::{Planes, Window};
-use crate::engine::packed::{self, PackedFilters};
+use crate::engine::packed::{self, PackedFilters, PaddedLayout};
 use crate::engine::parallel;
 use crate::engine::winograd::{TileGrid, Variant};
 use crate::error::Result;
@@ -270,17 +270,18 @@ impl Conv {
                 let pointwise = self.size == 1 && self.stride == 1 && self.padding == 0;
                 let channel_major = planes == Planes::channel_major(planes.images, h * w);
                 // im2col reads a zero-padded copy, without bounds tests;
-                // channel-major planes without padding are their own.
-                let padded: &[f32] = if self.padding == 0 && channel_major {
-                    x
+                // channel-major planes without padding are their own (a
+                // strided 1x1 reads a quarter of them, not worth a copy).
+                let (padded, layout): (&[f32], _) = if self.padding == 0 && channel_major {
+                    (x, PaddedLayout::plain(window))
                 } else {
-                    let padded_plane = (h + 2 * self.padding) * (w + 2 * self.padding);
-                    let channel_len = planes.images * padded_plane;
+                    let layout = PaddedLayout::split(window);
+                    let channel_len = planes.images * layout.plane_len();
                     let padded = grow(&mut scratch.padded, self.channels * channel_len);
                     parallel::for_each_chunk(padded, channel_len, channel_len, |c, out| {
                         packed::pad_channel(x, window, planes, c, out)
                     });
-                    padded
+                    (&*padded, layout)
                 };
                 let images = planes.images;
                 match self.split {
@@ -300,7 +301,7 @@ impl Conv {
                                     let group = task * chunk_groups + g;
                                     packed::im2col_group(
                                         padded,
-                                        window,
+                                        (window, layout),
                                         images,
                                         (oh, ow),
                                         group,
@@ -318,7 +319,8 @@ impl Conv {
                             });
                         } else {
                             parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
-                                packed::im2col_group(padded, window, images, (oh, ow), group, out)
+                                let geometry = (window, layout);
+                                packed::im2col_group(padded, geometry, images, (oh, ow), group, out)
                             });
                         }
                         let packed = &*packed;
@@ -505,7 +507,7 @@ mod tests {
         // 5x4: every group of six positions spans rows; 2x8: groups
         // within one row (padding at both ends) and across rows and images.
         let shapes = [(5, 4), (2, 8)].into_iter();
-        let geometries = [(3, 2, 1), (1, 1, 0), (3, 1, 1)];
+        let geometries = [(3, 2, 1), (1, 1, 0), (1, 2, 0), (3, 1, 1)];
         for ((h, w), geometry) in
             shapes.flat_map(|shape| geometries.into_iter().map(move |g| (shape, g)))
         {

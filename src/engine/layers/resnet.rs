@@ -239,11 +239,16 @@ impl ResNet {
             .expect("every window pads by (k - 1) / 2, so any size >= 1 fits");
         let pooled = grow(x, channels * count * ph * pw);
         let (plane, pooled_plane) = (hw.0 * hw.1, ph * pw);
-        let stem_out = &t[..stem_len];
+        // The stem's output is not needed after the pool, so the pool's
+        // row pass runs in place on it.
+        parallel::for_each_chunk(&mut t[..stem_len], plane, plane * 3, |_, plane| {
+            kernels::max_pool_rows(plane, pool, ph)
+        });
+        let rows = &t[..stem_len];
         // ReLU after the pool, on a quarter of the values: max and ReLU
         // commute, so the result is the same bit for bit.
-        parallel::for_each_chunk(pooled, pooled_plane, plane * 9, |k, y| {
-            kernels::max_pool(&stem_out[k * plane..(k + 1) * plane], pool, ph, pw, y);
+        parallel::for_each_chunk(pooled, pooled_plane, pooled_plane * 3, |k, y| {
+            kernels::max_pool_columns(&rows[k * plane..(k + 1) * plane], pool, (ph, pw), y);
             kernels::relu(y);
         });
         hw = (ph, pw);
