@@ -17,7 +17,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::common::{CliError, DataLayout};
 use autoselect::kitti::runner::{
-    default_weights, track_sequence, SequenceInput, TrackerKind, TrackerOptions,
+    default_weights, track_sequence, ReportArg, SequenceInput, TrackerFlags, TrackerKind,
+    TrackerOptions,
 };
 
 #[derive(clap::Args, Debug)]
@@ -149,8 +150,16 @@ fn run_learned(
     Ok(run)
 }
 
-/// The Kalman baseline through the same code path as `track --tracker kalman`.
-fn run_kalman(scene: &Scene) -> Result<Vec<Vec<TrackerBox>>, CliError> {
+/// The Kalman baseline through the same code path as `track --tracker
+/// kalman --report <report>`.
+fn run_kalman(scene: &Scene, report: ReportArg) -> Result<Vec<Vec<TrackerBox>>, CliError> {
+    let options = TrackerOptions {
+        flags: TrackerFlags {
+            report: Some(report),
+            ..TrackerFlags::default()
+        },
+        ..TrackerOptions::default()
+    };
     let input = SequenceInput {
         name: scene.name.clone(),
         frames: scene.frames.iter().map(|f| f.detections.clone()).collect(),
@@ -159,7 +168,7 @@ fn run_kalman(scene: &Scene) -> Result<Vec<Vec<TrackerBox>>, CliError> {
     let results = track_sequence(
         TrackerKind::Kalman,
         ObjectClass::Car,
-        &TrackerOptions::default(),
+        &options,
         &DataLayout::new(Path::new("")),
         &input,
         None,
@@ -234,7 +243,11 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         );
         None
     };
-    let kalman = run_kalman(&scene)?;
+    let kalman = run_kalman(&scene, ReportArg::Filtered)?;
+    // The learned tracker reports the detection boxes it matched (MODEL.md
+    // section 6): Kalman with the same kind of box tells the boxes apart
+    // from the association.
+    let kalman_raw = run_kalman(&scene, ReportArg::Raw)?;
 
     println!("\nselection:");
     print_stats("autoselect", &auto.stats);
@@ -255,6 +268,7 @@ pub fn run(args: &DemoArgs) -> Result<(), CliError> {
         reports.push(("No selection".to_string(), evaluate(b.boxes)?));
     }
     reports.push(("Kalman (AB3DMOT)".to_string(), evaluate(kalman)?));
+    reports.push(("Kalman, raw boxes".to_string(), evaluate(kalman_raw)?));
     let rows: Vec<(String, &eval::EvalReport)> =
         reports.iter().map(|(l, r)| (l.clone(), r)).collect();
     println!("\n3D MOT on the demo scene (Car, 3D IoU >= 0.25):\n");
