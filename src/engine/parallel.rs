@@ -44,6 +44,34 @@ pub fn for_each_chunk<T: Send>(
     }
 }
 
+/// Runs `f(index, a_chunk, b_chunk)` over the consecutive `a_len`-value
+/// chunks of `a`, each paired with the chunk of `b_len` values at the same
+/// index of `b`, in parallel when `splits` says so: one task fills two
+/// buffers (a scratch of its own and its output), with no region between.
+pub fn for_each_chunk_pair<A: Send, B: Send>(
+    (a, a_len): (&mut [A], usize),
+    (b, b_len): (&mut [B], usize),
+    work_per_chunk: usize,
+    f: impl Fn(usize, &mut [A], &mut [B]) + Sync + Send,
+) {
+    if a_len == 0 || b_len == 0 {
+        return;
+    }
+    let chunks = a.len().div_ceil(a_len);
+    debug_assert_eq!(chunks, b.len().div_ceil(b_len));
+    if splits(chunks, work_per_chunk) {
+        a.par_chunks_mut(a_len)
+            .zip(b.par_chunks_mut(b_len))
+            .enumerate()
+            .for_each(|(i, (a, b))| f(i, a, b));
+    } else {
+        a.chunks_mut(a_len)
+            .zip(b.chunks_mut(b_len))
+            .enumerate()
+            .for_each(|(i, (a, b))| f(i, a, b));
+    }
+}
+
 /// Runs `f(index, chunk, rows)` over the consecutive `chunk_len`-value
 /// chunks of `data`, each paired with the next `block_rows` rows of
 /// `matrix` (the last chunk and block may be shorter), split over the pool
@@ -139,6 +167,23 @@ mod tests {
     }
 
     /// Inline and split runs pair every chunk with its own row block.
+    /// Paired chunks keep their index on both sides, inline or split.
+    #[test]
+    fn paired_chunks_share_their_index() {
+        let pool = two_threads();
+        for work in [1, INLINE_WORK] {
+            let (mut a, mut b) = (vec![0usize; 5], vec![0usize; 9]);
+            pool.install(|| {
+                for_each_chunk_pair((&mut a, 2), (&mut b, 3), work, |i, a, b| {
+                    a.iter_mut().for_each(|v| *v = i + 1);
+                    b.iter_mut().for_each(|v| *v = 10 * (i + 1));
+                })
+            });
+            assert_eq!(a, [1, 1, 2, 2, 3], "work {work}");
+            assert_eq!(b, [10, 10, 10, 20, 20, 20, 30, 30, 30], "work {work}");
+        }
+    }
+
     #[test]
     fn every_chunk_meets_its_row_block_inline_or_split() {
         let pool = two_threads();

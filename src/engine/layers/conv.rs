@@ -356,14 +356,18 @@ impl Conv {
         let products = grow(&mut scratch.products, c_out * per_channel);
         debug_assert_eq!(planes, Planes::channel_major(planes.images, h * w));
         let plane = planes.images * h * w;
-        parallel::for_each_chunk(padded, padded_len, padded_len, |c, out| {
-            grid.pad(&x[c * plane..(c + 1) * plane], out)
-        });
-        let padded = &*padded;
         // Transforms cost ~10 operations per value; products `c_in` per value.
-        parallel::for_each_chunk(tiles, per_channel, 10 * per_channel, |c, out| {
-            variant.input_channel(&padded[c * padded_len..(c + 1) * padded_len], grid, out)
-        });
+        // A channel's padded copy is read only by its own input transform.
+        let work = padded_len + 10 * per_channel;
+        parallel::for_each_chunk_pair(
+            (padded, padded_len),
+            (tiles, per_channel),
+            work,
+            |c, padded, out| {
+                grid.pad(&x[c * plane..(c + 1) * plane], padded);
+                variant.input_channel(padded, grid, out)
+            },
+        );
         let t = grid.tiles();
         let block = c_out * t;
         let tiles = &*tiles;
@@ -379,16 +383,20 @@ impl Conv {
                 let group_len = c_in * packed::ROW;
                 let per_element = t.div_ceil(packed::ROW) * group_len;
                 let packed = grow(&mut scratch.packed, elements * per_element);
-                parallel::for_each_chunk(packed, per_element, per_element, |element, out| {
-                    for (group, out) in out.chunks_exact_mut(group_len).enumerate() {
-                        packed::pack_group(&tiles[element * t..], elements * t, t, group, out);
-                    }
-                });
-                let packed = &*packed;
-                parallel::for_each_chunk(products, block, block * c_in, |element, out| {
-                    let own = &packed[element * per_element..(element + 1) * per_element];
-                    filters[element].product(0, own, t, out)
-                });
+                // Each task packs its element's tiles and runs its product
+                // on them while they are in cache.
+                let work = block * c_in;
+                parallel::for_each_chunk_pair(
+                    (packed, per_element),
+                    (products, block),
+                    work,
+                    |element, packed, out| {
+                        for (group, out) in packed.chunks_exact_mut(group_len).enumerate() {
+                            packed::pack_group(&tiles[element * t..], elements * t, t, group, out);
+                        }
+                        filters[element].product(0, packed, t, out)
+                    },
+                );
             }
         }
         let bias = self.filters.bias();
