@@ -156,9 +156,9 @@ pub fn pack_group(x: &[f32], row_stride: usize, positions: usize, group: usize, 
     }
 }
 
-/// Where [`im2col_group`] finds the values of one image's plane: `rows`
-/// rows of `row_len` floats, each row's columns in `phases` runs (column
-/// `c` at `(c % phases) * (row_len / phases) + c / phases`).
+/// Where [`im2col_group`] finds the values of one image's plane: rows of
+/// `row_len` floats, one after another, each row's columns in `phases`
+/// runs (column `c` at `(c % phases) * (row_len / phases) + c / phases`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PaddedLayout {
     phases: usize,
