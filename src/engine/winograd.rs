@@ -253,40 +253,31 @@ impl TileGrid {
         }
     }
 
-    /// Tile by tile (image by image, row by row): where its input window
-    /// starts in the padded planes.
-    fn windows(self) -> impl Iterator<Item = usize> {
-        let (ph, pw) = self.padded_side();
-        self.cells()
-            .map(move |(image, top, left)| image * ph * pw + top * pw + left)
+    /// The tile after `cell` (image by image, row by row), the first being
+    /// `Cell::default()`. A counter rather than an iterator chain: the
+    /// chain's `next` was not inlined into the vectorised transforms and
+    /// ran out of line, as baseline code, once per tile.
+    #[inline(always)]
+    fn next_cell(self, mut cell: Cell) -> Cell {
+        cell.left += self.tile;
+        if cell.left >= self.cols * self.tile {
+            cell.left = 0;
+            cell.top += self.tile;
+            if cell.top >= self.rows * self.tile {
+                cell.top = 0;
+                cell.image += 1;
+            }
+        }
+        cell
     }
+}
 
-    /// Tile by tile: where its output starts in the planes, and how many
-    /// of its rows and columns lie inside the map.
-    fn outputs(self) -> impl Iterator<Item = (usize, usize, usize)> {
-        let (h, w, m) = (self.height, self.width, self.tile);
-        self.cells().map(move |(image, top, left)| {
-            (
-                image * h * w + top * w + left,
-                m.min(h - top),
-                m.min(w - left),
-            )
-        })
-    }
-
-    /// Image and top-left output position of every tile, in order.
-    fn cells(self) -> impl Iterator<Item = (usize, usize, usize)> {
-        let TileGrid {
-            images,
-            rows,
-            cols,
-            tile,
-            ..
-        } = self;
-        (0..images).flat_map(move |image| {
-            (0..rows).flat_map(move |r| (0..cols).map(move |c| (image, r * tile, c * tile)))
-        })
-    }
+/// One tile's image and top-left output position.
+#[derive(Clone, Copy, Default)]
+struct Cell {
+    image: usize,
+    top: usize,
+    left: usize,
 }
 
 impl Variant {
@@ -450,8 +441,9 @@ fn transform_filters<const M: usize, const N: usize, S: Scheme<M, N>>(
 fn sandwich<const R: usize, const N: usize>(
     transform: impl Fn([Lanes; N]) -> [Lanes; R],
     x: &[[Lanes; N]; N],
-) -> [[Lanes; R]; R] {
-    let mut left = [[[0.0f32; LANES]; N]; R];
+    left: &mut [[Lanes; N]; R],
+    out: &mut [[Lanes; R]; R],
+) {
     for col in 0..N {
         let mut column = [[0.0f32; LANES]; N];
         for (value, row) in column.iter_mut().zip(x) {
@@ -461,11 +453,9 @@ fn sandwich<const R: usize, const N: usize>(
             row[col] = value;
         }
     }
-    let mut out = [[[0.0f32; LANES]; R]; R];
-    for (row, mixed) in out.iter_mut().zip(left) {
-        *row = transform(mixed);
+    for (row, mixed) in out.iter_mut().zip(left.iter()) {
+        *row = transform(*mixed);
     }
-    out
 }
 
 /// Copies at most one lane group, as vector moves where it is whole
@@ -490,29 +480,39 @@ fn transform_input<const M: usize, const N: usize, S: Scheme<M, N>>(
     grid: TileGrid,
     tiles: &mut [f32],
 ) {
-    let pw = grid.padded_side().1;
+    let (ph, pw) = grid.padded_side();
     let total = grid.tiles();
     debug_assert_eq!(tiles.len(), N * N * total);
     debug_assert_eq!(padded.len(), grid.padded_len());
     vectorized(
         #[inline(always)]
         || {
-            let mut windows = grid.windows();
+            // Buffers live across lane groups: zeroing them per group
+            // called memset for every eight tiles. A short last group
+            // leaves its unused lanes holding the previous group's
+            // values, which are transformed and never written.
+            let mut d = [[[0.0f32; LANES]; N]; N];
+            let mut left = [[[0.0f32; LANES]; N]; N];
+            let mut v = [[[0.0f32; LANES]; N]; N];
+            let mut cell = Cell::default();
             for start in (0..total).step_by(LANES) {
                 let lanes = LANES.min(total - start);
-                let mut d = [[[0.0f32; LANES]; N]; N];
-                for (lane, origin) in (0..lanes).zip(&mut windows) {
+                for lane in 0..lanes {
+                    let origin = cell.image * ph * pw + cell.top * pw + cell.left;
+                    let window = &padded[origin..origin + (N - 1) * pw + N];
                     for (r, row) in d.iter_mut().enumerate() {
-                        let source = &padded[origin + r * pw..origin + r * pw + N];
-                        for (v, &x) in row.iter_mut().zip(source) {
-                            v[lane] = x;
+                        for (value, &x) in row.iter_mut().zip(&window[r * pw..r * pw + N]) {
+                            value[lane] = x;
                         }
                     }
+                    cell = grid.next_cell(cell);
                 }
-                let v = sandwich(
+                sandwich(
                     #[inline(always)]
                     |x| S::input(x),
                     &d,
+                    &mut left,
+                    &mut v,
                 );
                 for (e, values) in v.iter().flatten().enumerate() {
                     let out = &mut tiles[e * total + start..e * total + start + lanes];
@@ -530,30 +530,38 @@ fn transform_output<const M: usize, const N: usize, S: Scheme<M, N>>(
     planes: &mut [f32],
 ) {
     let total = grid.tiles();
-    let w = grid.width;
+    let (h, w) = (grid.height, grid.width);
     debug_assert_eq!(products.tiles, total);
     vectorized(
         #[inline(always)]
         || {
-            let mut outputs = grid.outputs();
+            // As in `transform_input`, buffers live across lane groups.
+            let mut p = [[[0.0f32; LANES]; N]; N];
+            let mut left = [[[0.0f32; LANES]; N]; M];
+            let mut y = [[[0.0f32; LANES]; M]; M];
+            let mut cell = Cell::default();
             for start in (0..total).step_by(LANES) {
                 let lanes = LANES.min(total - start);
-                let mut p = [[[0.0f32; LANES]; N]; N];
                 for (e, values) in p.iter_mut().flatten().enumerate() {
                     copy_lanes(products.lanes(e, start, lanes), &mut values[..lanes]);
                 }
-                let y = sandwich(
+                sandwich(
                     #[inline(always)]
                     |x| S::output(x),
                     &p,
+                    &mut left,
+                    &mut y,
                 );
-                for (lane, (origin, rows, cols)) in (0..lanes).zip(&mut outputs) {
+                for lane in 0..lanes {
+                    let origin = cell.image * h * w + cell.top * w + cell.left;
+                    let (rows, cols) = (M.min(h - cell.top), M.min(w - cell.left));
                     for (r, row) in y.iter().enumerate().take(rows) {
                         let out = &mut planes[origin + r * w..origin + r * w + cols];
                         for (o, v) in out.iter_mut().zip(row) {
                             *o = v[lane] + bias;
                         }
                     }
+                    cell = grid.next_cell(cell);
                 }
             }
         },

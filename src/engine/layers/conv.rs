@@ -116,6 +116,14 @@ pub(super) enum Split {
     ByChannels,
 }
 
+/// What gathering one value into a padded plane or an im2col group costs
+/// in `parallel`'s units of work (multiply-adds): measured, a lone crop's
+/// layer-3 padding and layer-4 im2col ran 9 and 40 us inline, 4-5x their
+/// counts of values in multiply-adds. Counted as one, those regions stayed
+/// on the calling thread long enough for the idle worker to fall asleep
+/// and be woken again by the next region.
+const COPY_WORK: usize = 4;
+
 /// Output positions per task of a [`Split::ByPositions`] convolution
 /// (a lone 84x84 crop's stem has 1,764: ten tasks). Fixed, so the tasks
 /// do not depend on the thread count; a position's sums never depend on
@@ -278,7 +286,8 @@ impl Conv {
                     let layout = PaddedLayout::split(window);
                     let channel_len = planes.images * layout.plane_len();
                     let padded = grow(&mut scratch.padded, self.channels * channel_len);
-                    parallel::for_each_chunk(padded, channel_len, channel_len, |c, out| {
+                    let work = channel_len * COPY_WORK;
+                    parallel::for_each_chunk(padded, channel_len, work, |c, out| {
                         packed::pad_channel(x, window, planes, c, out)
                     });
                     (&*padded, layout)
@@ -313,12 +322,13 @@ impl Conv {
                         );
                     }
                     Split::ByChannels => {
+                        let work = group_len * COPY_WORK;
                         if pointwise && channel_major {
-                            parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
+                            parallel::for_each_chunk(packed, group_len, work, |group, out| {
                                 packed::pack_group(x, positions, positions, group, out)
                             });
                         } else {
-                            parallel::for_each_chunk(packed, group_len, group_len, |group, out| {
+                            parallel::for_each_chunk(packed, group_len, work, |group, out| {
                                 let geometry = (window, layout);
                                 packed::im2col_group(padded, geometry, images, (oh, ow), group, out)
                             });
