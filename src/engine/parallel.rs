@@ -3,6 +3,10 @@
 //! handoff at all). Either way every chunk is computed by the same code
 //! with its own fixed order of sums, so the choice never changes a bit.
 
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
 use faer::MatMut;
 use rayon::prelude::*;
 
@@ -10,6 +14,89 @@ use rayon::prelude::*;
 /// worker and joining it costs on the order of 10 us, which is about this
 /// much scalar arithmetic.
 pub const INLINE_WORK: usize = 1 << 16;
+
+/// How long a kept-awake worker looks for work before it gives up: longer
+/// than the serial stretches between a forward pass's regions, short enough
+/// that a worker held by a nested wait (see [`with_workers_awake`]) is back
+/// at once.
+const AWAKE_IDLE: Duration = Duration::from_millis(1);
+
+thread_local! {
+    /// Whether this thread is inside [`with_workers_awake`] already.
+    static KEEPING_AWAKE: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Sets the flag of the thread that runs `work` while it runs, whatever
+/// way `work` ends: the helpers stop on it, and `join` waits for them.
+struct AwakeGuard<'a>(&'a AtomicBool);
+
+impl Drop for AwakeGuard<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+        KEEPING_AWAKE.with(|k| k.set(false));
+    }
+}
+
+/// Runs `work` (a forward pass: many regions with short serial stretches
+/// between them) while the pool's other workers look for its tasks instead
+/// of sleeping. A parked worker is woken by a system call and, on a
+/// virtual machine, by the host rescheduling its halted CPU: tens of
+/// microseconds each time, and much more on a busy host. Kept awake, a
+/// worker takes each region's tasks as soon as they exist. Which thread
+/// computes a chunk never changes its bits, so this changes timing only.
+///
+/// A helper that finds no task for [`AWAKE_IDLE`] returns: one that a
+/// nested wait has picked up on top of a task `work` waits for must not
+/// hold that task up for longer. One picked up by `work`'s own thread
+/// returns at once.
+pub fn with_workers_awake<R: Send>(work: impl FnOnce() -> R + Send) -> R {
+    let threads = rayon::current_num_threads();
+    let caller = rayon::current_thread_index();
+    if threads < 2 || caller.is_none() || KEEPING_AWAKE.with(Cell::get) {
+        return work();
+    }
+    let done = AtomicBool::new(false);
+    // `join` rather than a scope: its tasks live on the stack, so a forward
+    // pass that allocates nothing still allocates nothing.
+    let (result, ()) = rayon::join(
+        || {
+            KEEPING_AWAKE.with(|k| k.set(true));
+            let _guard = AwakeGuard(&done);
+            work()
+        },
+        || helpers(threads - 1, &done, caller),
+    );
+    result
+}
+
+/// `count` helpers, each on the thread that takes its task from the one
+/// before: every worker but the caller's looks for work.
+fn helpers(count: usize, done: &AtomicBool, caller: Option<usize>) {
+    if count == 0 {
+        return;
+    }
+    rayon::join(
+        || {
+            if rayon::current_thread_index() != caller {
+                look_for_work(done)
+            }
+        },
+        || helpers(count - 1, done, caller),
+    );
+}
+
+/// Runs the pool's pending tasks until `done` or until none has come for
+/// [`AWAKE_IDLE`].
+fn look_for_work(done: &AtomicBool) {
+    let mut idle_since = Instant::now();
+    while !done.load(Ordering::Acquire) {
+        match rayon::yield_now() {
+            Some(rayon::Yield::Executed) => idle_since = Instant::now(),
+            _ if idle_since.elapsed() > AWAKE_IDLE => return,
+            _ => std::hint::spin_loop(),
+        }
+    }
+}
 
 /// Whether a region of `chunks` chunks of `work_per_chunk` multiply-adds
 /// each goes to the pool: only when it has more than one thread, there is
@@ -182,6 +269,29 @@ mod tests {
             assert_eq!(a, [1, 1, 2, 2, 3], "work {work}");
             assert_eq!(b, [10, 10, 10, 20, 20, 20, 30, 30, 30], "work {work}");
         }
+    }
+
+    /// Regions run while the workers are kept awake visit every chunk once;
+    /// nested calls and calls from outside a pool run `work` too, and the
+    /// helpers are gone when the call returns (`join` waits for them).
+    #[test]
+    fn kept_awake_regions_visit_every_chunk_once() {
+        let pool = two_threads();
+        let (sum, nested) = pool.install(|| {
+            with_workers_awake(|| {
+                let mut data = vec![0usize; 64];
+                for _ in 0..3 {
+                    for_each_chunk(&mut data, 4, INLINE_WORK, |i, chunk| {
+                        chunk.iter_mut().for_each(|v| *v += i)
+                    });
+                }
+                let nested = with_workers_awake(|| 7);
+                (data.iter().sum::<usize>(), nested)
+            })
+        });
+        // Chunk i holds 4 values of 3 i each: 12 * (0 + ... + 15).
+        assert_eq!((sum, nested), (12 * 120, 7));
+        assert_eq!(with_workers_awake(|| 5), 5);
     }
 
     #[test]

@@ -191,12 +191,14 @@ impl ResNet {
     ) {
         let stride = IMAGE_CHANNELS * size * size;
         let batch = self.batch_limit(size);
-        for (crops, out) in crops[..count * stride]
-            .chunks(batch * stride)
-            .zip(out.chunks_mut(batch * self.outputs()))
-        {
-            self.forward_batch(crops, crops.len() / stride, size, scratch, out);
-        }
+        parallel::with_workers_awake(|| {
+            for (crops, out) in crops[..count * stride]
+                .chunks(batch * stride)
+                .zip(out.chunks_mut(batch * self.outputs()))
+            {
+                self.forward_batch(crops, crops.len() / stride, size, scratch, out);
+            }
+        })
     }
 
     /// Crops per batch: as many as keep every buffer of the batch within

@@ -48,6 +48,22 @@ impl Model {
             ));
         }
         self.check_inputs(inputs)?;
+        // Only the appearance networks have regions big enough to split; a
+        // motion-only frame runs inline and would pay for waking a helper.
+        if self.appearance3d.is_some() || self.appearance2d.is_some() {
+            parallel::with_workers_awake(|| self.forward_checked(inputs, config, ws))
+        } else {
+            self.forward_checked(inputs, config, ws)
+        }
+    }
+
+    /// [`Model::forward`] on inputs and a workspace it has checked.
+    fn forward_checked(
+        &self,
+        inputs: &NetworkInputs,
+        config: &Config,
+        ws: &mut Workspace,
+    ) -> Result<()> {
         let start = Instant::now();
         let (m, n, d) = (inputs.tracklets(), inputs.detections(), self.width);
         ws.tracklets = m;
