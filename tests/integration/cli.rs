@@ -371,3 +371,33 @@ fn bench_runs_the_stages_of_the_shipped_version_2_weights() {
         assert!(stdout(&out).contains(stage), "{}", stdout(&out));
     }
 }
+
+/// `--stages` runs exactly the named stages and refuses a name the table
+/// does not have.
+#[test]
+fn bench_stages_runs_only_the_named_stages() {
+    let scratch = Scratch::new();
+    let json = scratch.dir().join("bench.json");
+    let out = run(&[
+        "bench",
+        "--paper-size",
+        "--stages",
+        "resnet_1,gnn",
+        "--runs",
+        "1",
+        "--warmup",
+        "0",
+        "--json",
+        s(&json),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let mut names: Vec<&String> = report["stages"].as_object().unwrap().keys().collect();
+    names.sort_unstable();
+    assert_eq!(names, ["gnn", "resnet_1"]);
+
+    let out = run(&["bench", "--paper-size", "--stages", "resnet_2"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("resnet_2"), "{}", stderr(&out));
+}

@@ -38,6 +38,17 @@ const GNN_NODES: usize = 20;
 const FRAME_OBJECTS: usize = 12;
 /// Seed of the paper-size weights and of every synthetic input.
 const SEED: u64 = 2024;
+/// Every stage's name, in the order they run.
+const STAGES: [&str; 8] = [
+    "lstm",
+    "pointnet",
+    "resnet_1",
+    "resnet_8",
+    "resnet_24",
+    "gnn",
+    "frame_paper",
+    "frame_motion",
+];
 
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
@@ -58,10 +69,22 @@ pub struct BenchArgs {
     /// Untimed runs per stage before the timed ones.
     #[arg(long, default_value_t = 3)]
     pub warmup: usize,
+    /// Run only these stages (comma-separated names of the table, e.g.
+    /// `resnet_1,gnn`); all by default. A stage the weights have no layers
+    /// for is still left out.
+    #[arg(long, value_delimiter = ',', value_parser = clap::builder::PossibleValuesParser::new(STAGES))]
+    pub stages: Vec<String>,
     /// Also write the timings as JSON:
     /// `{"threads": N, "stages": {"<stage>": {"min_ms", "median_ms", "max_ms", "runs"}}}`.
     #[arg(long)]
     pub json: Option<PathBuf>,
+}
+
+impl BenchArgs {
+    /// Whether the stage `name` is to run.
+    fn wants(&self, name: &str) -> bool {
+        self.stages.is_empty() || self.stages.iter().any(|s| s == name)
+    }
 }
 
 /// Timings of one stage in milliseconds.
@@ -118,7 +141,7 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
     let mut rng = Rng::new(SEED);
     let mut timings = Vec::new();
 
-    if params.has("motion3d.lstm.weight_ih_l0") {
+    if args.wants("lstm") && params.has("motion3d.lstm.weight_ih_l0") {
         let lstm = Lstm::load(&mut params, "motion3d.lstm", BOX3D)?;
         let boxes = rng.vec_f32(LSTM_TRACKLETS * LSTM_HISTORY * BOX3D, -2.0, 2.0);
         let lengths: Vec<usize> = (0..LSTM_TRACKLETS).map(|i| 1 + i % LSTM_HISTORY).collect();
@@ -129,7 +152,7 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
         }));
     }
 
-    if params.has_prefix("appearance3d.") {
+    if args.wants("pointnet") && params.has_prefix("appearance3d.") {
         let net = PointNet::load(&mut params, "appearance3d")?;
         let stride = POINTNET_POINTS * POINT_WIDTH;
         let points = rng.vec_f32(POINTNET_OBJECTS * stride, -2.0, 2.0);
@@ -146,7 +169,11 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
         }));
     }
 
-    if params.has_prefix("appearance2d.backbone.") {
+    let resnets: Vec<usize> = RESNET_CROPS
+        .into_iter()
+        .filter(|count| args.wants(&format!("resnet_{count}")))
+        .collect();
+    if !resnets.is_empty() && params.has_prefix("appearance2d.backbone.") {
         let backbone = ResNet::load(&mut params, "appearance2d.backbone", CROP)?;
         let fc = Linear::load(
             &mut params,
@@ -155,12 +182,12 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
             true,
         )?;
         let stride = IMAGE_CHANNELS * CROP * CROP;
-        let most = RESNET_CROPS[RESNET_CROPS.len() - 1];
+        let most = resnets[resnets.len() - 1];
         let crops = rng.vec_f32(most * stride, -2.0, 2.0);
         let mut pooled = vec![0.0; most * backbone.outputs()];
         let mut features = vec![0.0; most * fc.outputs()];
         let mut scratch = ResNetScratch::default();
-        for count in RESNET_CROPS {
+        for count in resnets {
             let name = format!("resnet_{count}");
             timings.push(time(&name, warmup, runs, || {
                 let pooled = &mut pooled[..count * backbone.outputs()];
@@ -170,6 +197,9 @@ fn network_stages(file: &TensorFile, args: &BenchArgs) -> Result<Vec<Timing>, Cl
         }
     }
 
+    if !args.wants("gnn") {
+        return Ok(timings);
+    }
     let model = Model::from_file(file)?;
     let width = model.feature_width();
     let gnn = Gnn::load(&mut params, width, model.version())?;
@@ -295,13 +325,17 @@ pub fn run(args: &BenchArgs) -> Result<(), CliError> {
             let paper = model_bytes(&Spec::paper(), SEED);
             let file = TensorFile::from_bytes(paper, "paper-size weights")?;
             timings.extend(network_stages(&file, args)?);
-            let model = Model::from_file(&file)?;
-            timings.push(frame_stage("frame_paper", &model, true, args)?);
+            if args.wants("frame_paper") {
+                let model = Model::from_file(&file)?;
+                timings.push(frame_stage("frame_paper", &model, true, args)?);
+            }
         } else {
             timings.extend(network_stages(&weights, args)?);
         }
-        let model = Model::from_file(&weights)?;
-        timings.push(frame_stage("frame_motion", &model, false, args)?);
+        if args.wants("frame_motion") {
+            let model = Model::from_file(&weights)?;
+            timings.push(frame_stage("frame_motion", &model, false, args)?);
+        }
         Ok(timings)
     })?;
     print_table(&timings, threads);
