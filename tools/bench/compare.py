@@ -11,10 +11,13 @@ With several thread counts, each round runs every count in turn, and the
 tables (one per count, then the ratios side by side) come from the same
 run.
 
-Each round times every peer and then the project back to back; the table
-gives each stage's median over rounds of the per-round medians, so a
-burst of load from elsewhere on the machine moves one round, not the
-result. The frame stages have no peer here (the whole model in PyTorch is
+Each round takes the stages one at a time and times every peer and the
+project on that stage back to back (`autoselect bench --stages <stage>`),
+peers first in even rounds and the project first in odd ones, so load
+that comes and goes on the machine falls on both sides of a ratio rather
+than on one stage of one side. The table gives each stage's median over
+rounds of the per-round medians, so a burst of load moves one round, not
+the result. The frame stages have no peer here (the whole model in PyTorch is
 tools/reference), so their ratio is left empty. Not run by CI.
 """
 import argparse
@@ -70,11 +73,15 @@ def peer_runners(threads, workdir):
     return runners
 
 
-def project(binary, threads, runs, workdir):
-    """Stage medians (ms) of one `autoselect bench` run."""
+PROJECT_ONLY = ("frame_paper", "frame_motion")
+
+
+def project(binary, threads, runs, workdir, names):
+    """Medians (ms) of the stages `names` in one `autoselect bench` run."""
     path = os.path.join(workdir, "bench.json")
     subprocess.run(
-        [binary, "bench", "--paper-size", "--threads", str(threads), "--runs", str(runs), "--json", path],
+        [binary, "bench", "--paper-size", "--threads", str(threads), "--runs", str(runs),
+         "--stages", ",".join(names), "--json", path],
         check=True,
         stdout=subprocess.DEVNULL,
     )
@@ -98,15 +105,26 @@ def main():
             exports = os.path.join(workdir, str(threads))
             os.makedirs(exports)
             runners[threads] = peer_runners(threads, exports)
-        for _ in range(args.rounds):
+        def time_project(threads, names):
+            for name, median in project(args.autoselect, threads, args.runs, workdir, names).items():
+                samples.setdefault((threads, name, "project"), []).append(median)
+
+        for round_index in range(args.rounds):
             for threads in args.threads:
                 torch.set_num_threads(threads)
                 for name, found in runners[threads].items():
-                    for peer, fn in found.items():
-                        _, median, _ = timeit(fn, runs=args.runs)
-                        samples.setdefault((threads, name, peer), []).append(median * 1e3)
-                for name, median in project(args.autoselect, threads, args.runs, workdir).items():
-                    samples.setdefault((threads, name, "project"), []).append(median)
+                    def time_peers():
+                        for peer, fn in found.items():
+                            _, median, _ = timeit(fn, runs=args.runs)
+                            samples.setdefault((threads, name, peer), []).append(median * 1e3)
+
+                    if round_index % 2 == 0:
+                        time_peers()
+                        time_project(threads, [name])
+                    else:
+                        time_project(threads, [name])
+                        time_peers()
+                time_project(threads, PROJECT_ONLY)
 
     stage_names = list(dict.fromkeys(name for _, name, _ in samples))
     ratios = {}
