@@ -2,7 +2,8 @@
 PyTorch eager, torch.compile and ONNX Runtime (modules and inputs from
 torch_stages.py), then `autoselect bench --paper-size --json`, in one run
 on one machine. Prints one table of medians (ms) with the ratio
-project / best peer per stage (below 1: the project is faster).
+project / best peer per stage (below 1: the project is faster) and the
+range of that ratio over rounds.
 
 Usage (from the repository root, after `cargo build --release`):
     tools/.venv-bench/bin/python tools/bench/compare.py --threads 2 1 [--rounds 3]
@@ -15,9 +16,11 @@ Each round takes the stages one at a time and times every peer and the
 project on that stage back to back (`autoselect bench --stages <stage>`),
 peers first in even rounds and the project first in odd ones, so load
 that comes and goes on the machine falls on both sides of a ratio rather
-than on one stage of one side. The table gives each stage's median over
-rounds of the per-round medians, so a burst of load moves one round, not
-the result. The frame stages have no peer here (the whole model in PyTorch is
+than on one stage of one side. The table gives each side's median over
+rounds of the per-round medians, and as the ratio the median over rounds
+of each round's project / best peer (a paired comparison: a round whose
+project and peers met the same load counts as one sample), so a burst of
+load moves one round, not the result. The frame stages have no peer here (the whole model in PyTorch is
 tools/reference), so their ratio is left empty. Not run by CI.
 """
 import argparse
@@ -46,14 +49,17 @@ def export_onnx(module, inputs, path):
         torch.onnx.export(module, inputs, path, dynamo=False, opset_version=17)
 
 
-def peer_runners(threads, workdir):
-    """`stage -> {peer: callable}`; a peer that cannot run a stage is left out."""
+def peer_runners(threads, workdir, wanted=None):
+    """`stage -> {peer: callable}` for the stages `wanted` (all if None); a
+    peer that cannot run a stage is left out."""
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1
     options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
     runners = {}
     for name, (module, inputs, export_module, export_inputs) in stages().items():
+        if wanted and name not in wanted:
+            continue
         found = {"eager": lambda m=module, x=inputs: m(*x)}
         try:
             compiled = torch.compile(export_module)
@@ -96,6 +102,7 @@ def main():
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--autoselect", default="target/release/autoselect")
+    parser.add_argument("--stages", nargs="+", help="only these stages (names of the table); all by default")
     args = parser.parse_args()
     samples = {}  # (threads, stage, who) -> per-round medians in ms
     with tempfile.TemporaryDirectory() as workdir, torch.inference_mode():
@@ -104,7 +111,7 @@ def main():
             torch.set_num_threads(threads)
             exports = os.path.join(workdir, str(threads))
             os.makedirs(exports)
-            runners[threads] = peer_runners(threads, exports)
+            runners[threads] = peer_runners(threads, exports, args.stages)
         def time_project(threads, names):
             for name, median in project(args.autoselect, threads, args.runs, workdir, names).items():
                 samples.setdefault((threads, name, "project"), []).append(median)
@@ -124,12 +131,15 @@ def main():
                     else:
                         time_project(threads, [name])
                         time_peers()
-                time_project(threads, PROJECT_ONLY)
+                project_only = [name for name in PROJECT_ONLY if not args.stages or name in args.stages]
+                if project_only:
+                    time_project(threads, project_only)
 
     stage_names = list(dict.fromkeys(name for _, name, _ in samples))
     ratios = {}
     for threads in args.threads:
-        print(f"medians of {args.rounds} rounds, {threads} threads, ms; ratio = project / best peer")
+        print(f"medians of {args.rounds} rounds, {threads} threads, ms; "
+              "ratio = median over rounds of project / best peer (its range over rounds)")
         print("| stage | project | PyTorch eager | torch.compile | ONNX Runtime | project / best |")
         print("| --- | --- | --- | --- | --- | --- |")
         for name in stage_names:
@@ -140,9 +150,16 @@ def main():
             }
             peers = [value[p] for p in PEERS if p in value]
             cells = [f"{value[who]:.3f}" if who in value else "" for who in ("project",) + PEERS]
-            ratio = f"{value['project'] / min(peers):.2f}" if peers and "project" in value else ""
+            ratio, spread = "", ""
+            if peers and "project" in value:
+                per_round = [
+                    mine / min(samples[(threads, name, p)][r] for p in PEERS if (threads, name, p) in samples)
+                    for r, mine in enumerate(samples[(threads, name, "project")])
+                ]
+                ratio = f"{statistics.median(per_round):.2f}"
+                spread = f" ({min(per_round):.2f}-{max(per_round):.2f})"
             ratios[(threads, name)] = ratio
-            print(f"| {name} | " + " | ".join(cells) + f" | {ratio} |")
+            print(f"| {name} | " + " | ".join(cells) + f" | {ratio}{spread} |")
         print()
     if len(args.threads) > 1:
         print("project / best peer, side by side")
