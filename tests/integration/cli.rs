@@ -284,14 +284,23 @@ fn kalman_reports_raw_or_filtered_boxes() {
     );
 }
 
+/// Runs `bench` with `args` and `--json`; its output and the JSON report.
+fn bench_report(args: &[&str]) -> (Output, serde_json::Value) {
+    let scratch = Scratch::new();
+    let json = scratch.dir().join("bench.json");
+    let mut all = vec!["bench"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--json", s(&json)]);
+    let out = run(&all);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (out, report)
+}
+
 #[test]
 fn bench_json_names_every_stage_with_its_statistics() {
-    let scratch = Scratch::new();
-    let dir = scratch.dir();
-    let json = dir.join("bench.json");
     let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/car_frame.safetensors");
-    let out = run(&[
-        "bench",
+    let (out, report) = bench_report(&[
         "--paper-size",
         "--weights",
         s(&weights),
@@ -301,12 +310,7 @@ fn bench_json_names_every_stage_with_its_statistics() {
         "2",
         "--warmup",
         "0",
-        "--json",
-        s(&json),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let sorted_keys = |v: &serde_json::Value| {
         let mut keys: Vec<String> = v.as_object().unwrap().keys().cloned().collect();
         keys.sort_unstable();
@@ -376,10 +380,7 @@ fn bench_runs_the_stages_of_the_shipped_version_2_weights() {
 /// does not have.
 #[test]
 fn bench_stages_runs_only_the_named_stages() {
-    let scratch = Scratch::new();
-    let json = scratch.dir().join("bench.json");
-    let out = run(&[
-        "bench",
+    let (_, report) = bench_report(&[
         "--paper-size",
         "--stages",
         "resnet_1,gnn",
@@ -387,12 +388,7 @@ fn bench_stages_runs_only_the_named_stages() {
         "1",
         "--warmup",
         "0",
-        "--json",
-        s(&json),
     ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let mut names: Vec<&String> = report["stages"].as_object().unwrap().keys().collect();
     names.sort_unstable();
     assert_eq!(names, ["gnn", "resnet_1"]);
