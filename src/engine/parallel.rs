@@ -45,7 +45,7 @@ impl Drop for AwakeGuard<'_> {
 /// worker takes each region's tasks as soon as they exist. Which thread
 /// computes a chunk never changes its bits, so this changes timing only.
 ///
-/// A helper that finds no task for [`AWAKE_IDLE`] returns: one that a
+/// A helper that finds no task for 1 ms (`AWAKE_IDLE`) returns: one that a
 /// nested wait has picked up on top of a task `work` waits for must not
 /// hold that task up for longer. One picked up by `work`'s own thread
 /// returns at once.
