@@ -51,8 +51,10 @@ impl Drop for AwakeGuard<'_> {
 /// returns at once.
 pub fn with_workers_awake<R: Send>(work: impl FnOnce() -> R + Send) -> R {
     let threads = rayon::current_num_threads();
-    let caller = rayon::current_thread_index();
-    if threads < 2 || caller.is_none() || KEEPING_AWAKE.with(Cell::get) {
+    let Some(caller) = rayon::current_thread_index() else {
+        return work();
+    };
+    if threads < 2 || KEEPING_AWAKE.with(Cell::get) {
         return work();
     }
     let done = AtomicBool::new(false);
@@ -71,13 +73,13 @@ pub fn with_workers_awake<R: Send>(work: impl FnOnce() -> R + Send) -> R {
 
 /// `count` helpers, each on the thread that takes its task from the one
 /// before: every worker but the caller's looks for work.
-fn helpers(count: usize, done: &AtomicBool, caller: Option<usize>) {
+fn helpers(count: usize, done: &AtomicBool, caller: usize) {
     if count == 0 {
         return;
     }
     rayon::join(
         || {
-            if rayon::current_thread_index() != caller {
+            if rayon::current_thread_index() != Some(caller) {
                 look_for_work(done)
             }
         },
@@ -253,7 +255,6 @@ mod tests {
         }
     }
 
-    /// Inline and split runs pair every chunk with its own row block.
     /// Paired chunks keep their index on both sides, inline or split.
     #[test]
     fn paired_chunks_share_their_index() {
@@ -294,6 +295,7 @@ mod tests {
         assert_eq!(with_workers_awake(|| 5), 5);
     }
 
+    /// Inline and split runs pair every chunk with its own row block.
     #[test]
     fn every_chunk_meets_its_row_block_inline_or_split() {
         let pool = two_threads();

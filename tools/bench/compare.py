@@ -20,8 +20,9 @@ than on one stage of one side. The table gives each side's median over
 rounds of the per-round medians, and as the ratio the median over rounds
 of each round's project / best peer (a paired comparison: a round whose
 project and peers met the same load counts as one sample), so a burst of
-load moves one round, not the result. The frame stages have no peer here (the whole model in PyTorch is
-tools/reference), so their ratio is left empty. Not run by CI.
+load moves one round, not the result. The frame stages have no peer here
+(the whole model in PyTorch is tools/reference), so their ratio is left
+empty. Not run by CI.
 """
 import argparse
 import json
@@ -116,21 +117,18 @@ def main():
             for name, median in project(args.autoselect, threads, args.runs, workdir, names).items():
                 samples.setdefault((threads, name, "project"), []).append(median)
 
+        def time_peers(threads, name, found):
+            for peer, fn in found.items():
+                _, median, _ = timeit(fn, runs=args.runs)
+                samples.setdefault((threads, name, peer), []).append(median * 1e3)
+
         for round_index in range(args.rounds):
             for threads in args.threads:
                 torch.set_num_threads(threads)
                 for name, found in runners[threads].items():
-                    def time_peers():
-                        for peer, fn in found.items():
-                            _, median, _ = timeit(fn, runs=args.runs)
-                            samples.setdefault((threads, name, peer), []).append(median * 1e3)
-
-                    if round_index % 2 == 0:
-                        time_peers()
-                        time_project(threads, [name])
-                    else:
-                        time_project(threads, [name])
-                        time_peers()
+                    sides = [lambda: time_peers(threads, name, found), lambda: time_project(threads, [name])]
+                    for side in sides if round_index % 2 == 0 else reversed(sides):
+                        side()
                 project_only = [name for name in PROJECT_ONLY if not args.stages or name in args.stages]
                 if project_only:
                     time_project(threads, project_only)
