@@ -146,6 +146,18 @@ def make_model(heads: List[str], args, tr: Dict) -> M.AutoSelectMOT:
             first = emlp[0]
             emlp[0] = torch.nn.Linear(first.in_features + M.GEO_WIDTH, first.out_features)
         model.gnn.edge_geo = [True] * len(model.gnn.edges)
+    if getattr(args, "edge_geo_only", 0):
+        assert args.geo, "--edge-geo-only needs the geometric edge features (--geo 1)"
+        # the affinity a function of the geometry alone: the h columns of every
+        # edge MLP's first Linear start at zero and receive no gradient
+        for emlp in model.gnn.edges:
+            first = emlp[0]
+            width = first.in_features - M.GEO_WIDTH
+            with torch.no_grad():
+                first.weight[:, :width] = 0.0
+            mask = torch.ones_like(first.weight)
+            mask[:, :width] = 0.0
+            first.weight.register_hook(lambda g, m=mask: g * m)
     return model
 
 
@@ -632,6 +644,8 @@ def main():
     ap.add_argument("--augment", type=float, default=0.8, help="probability of the rigid BEV transform of a frame")
     ap.add_argument("--shift", type=float, default=4.0, help="half-range of the augmentation's x / z shift, metres")
     ap.add_argument("--geo", type=int, default=1, help="geometric edge features g_ij (contract v2)")
+    ap.add_argument("--edge-geo-only", type=int, default=0,
+                    help="edge MLPs see only g_ij (their h_i - h_j weights held at zero); needs --geo 1")
     ap.add_argument("--instance-concat", type=int, default=0,
                     help="instance head input [f_j ; max_i f_i] (2D) instead of max(f_j, max_i f_i)")
     ap.add_argument("--fp-tracklets", type=int, default=0,
