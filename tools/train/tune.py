@@ -17,6 +17,11 @@ of sAMOTA and MOTA over 3D IoU 0.25 and 0.7 for Car, of sAMOTA over 0.25 and
 them, so the validation view is a temporary data directory with the head of
 each detection and label file (and the calibration linked).
 
+With `--paper-selection` the best row is chosen among the rows whose
+selection meets the paper's criterion on these frames (at least 45 % of the
+false-positive detections removed for less than 1 point of recall), and
+among all rows when none does (rows are then sorted by that first).
+
 `--write OUT --set key=value ...` instead rewrites the file's metadata (and
 applies a `tau_offset`) to OUT.
 """
@@ -133,6 +138,19 @@ def row(cls: str, desc: str, r: Dict) -> str:
         f"FP {r[i]['FP']} FN {r[i]['FN']}" for i in EVAL_IOUS[cls]) + selection_measure(r)
 
 
+# The paper's selection criterion (AutoSelect, Weng & Kitani): at least
+# this share of FP detections removed for less than this many points of
+# recall lost.
+PAPER_FP_REMOVED = 0.45
+PAPER_RECALL_LOST = 0.01
+
+
+def meets_paper_selection(r: Dict) -> bool:
+    s = r.get("selection")
+    return s is not None and s["fp_removed"] >= PAPER_FP_REMOVED and \
+        s["recall_before"] - s["recall_after"] < PAPER_RECALL_LOST
+
+
 def selection_measure(r: Dict) -> str:
     if "selection" not in r:
         return ""
@@ -155,6 +173,10 @@ def main():
                          "few long tracks the replicated drift decides whole blocks of recall levels)")
     ap.add_argument("--set", action="append", default=[], help="with --write: key=value")
     ap.add_argument("--kalman", action="store_true", help="also print the Kalman baseline's row")
+    ap.add_argument("--paper-selection", action="store_true",
+                    help="choose the best row among those whose selection meets the paper's criterion "
+                         "(>= 45 %% of FP detections removed, < 1 point of recall lost) on these frames, "
+                         "the best row of all when none does")
     ap.add_argument("--write", default=None, help="rewrite the file's metadata (--set) to this path and exit")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -196,9 +218,12 @@ def main():
             r = run_engine(md0["class"], weights, cli, root, seqmap, os.path.join(td, f"out{n}"), eval_flags)
             line = row(md0["class"], " ".join(f"{k}={v}" for k, v in setting.items()), r)
             print(line, flush=True)
-            rows.append((score(md0["class"], r), line))
+            rows.append((meets_paper_selection(r) if args.paper_selection else False,
+                         score(md0["class"], r), line))
     rows.sort()
-    print("best:", rows[-1][1])
+    if args.paper_selection:
+        print("meets the paper's selection criterion:", "yes" if rows[-1][0] else "no row does")
+    print("best:", rows[-1][2])
 
 
 if __name__ == "__main__":
