@@ -98,8 +98,9 @@ INT_KEYS = ("history", "min_hits", "max_age", "crop_size", "num_points")
 
 # per (class, selection) overrides of TRACKER (tuned values)
 TUNED = {
-    ("Car", "frame"): dict(tau_offset=0.5),          # tau' = tau + offset (bias of select.frame.4)
-    ("Car", "instance"): dict(lambda_threshold=0.05, report_score="lambda"),
+    # Car: trained with --instance-concat 1 --sel-blind 0.5; lambda chosen with tune.py --paper-selection
+    ("Car", "frame"): dict(tau_offset=1.5),          # tau' = tau + offset (bias of select.frame.4)
+    ("Car", "instance"): dict(lambda_threshold=0.15, report_score="lambda"),
     ("Car", "none"): dict(score_threshold=1.0),
     # Pedestrian / Cyclist: trained with --sel-blind 0.5 --pool <the other class> (Pedestrian also
     # --crowd 0.8 --crowd-guests 5 --crowd-spread 2, which left these choices level); chosen on whole
