@@ -147,7 +147,7 @@ def make_model(heads: List[str], args, tr: Dict) -> M.AutoSelectMOT:
             first = emlp[0]
             emlp[0] = torch.nn.Linear(first.in_features + M.GEO_WIDTH, first.out_features)
         model.gnn.edge_geo = [True] * len(model.gnn.edges)
-    if getattr(args, "edge_geo_only", 0):
+    if args.edge_geo_only:
         assert args.geo, "--edge-geo-only needs the geometric edge features (--geo 1)"
         # the affinity a function of the geometry alone: the h columns of every
         # edge MLP's first Linear start at zero and receive no gradient
