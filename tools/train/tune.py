@@ -22,6 +22,10 @@ selection meets the paper's criterion on these frames (at least 45 % of the
 false-positive detections removed for less than 1 point of recall), and
 among all rows when none does (rows are then sorted by that first).
 
+`--fixed-thresholds` instead prints the evaluator's best track-score
+threshold at each IoU on these frames (the third MOTA of the model card:
+at a threshold fixed on training data, `autoselect eval --score-threshold`).
+
 `--write OUT --set key=value ...` instead rewrites the file's metadata (and
 applies a `tau_offset`) to OUT.
 """
@@ -103,8 +107,9 @@ def validation_view(cls: str, seqs: List[str], root: str, whole: bool = False) -
 
 
 def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, out: str,
-               eval_flags: List[str]) -> Dict:
-    """track + eval (weights None: the Kalman baseline); returns {iou: report} of the evaluator's JSON,
+               eval_flags: List[str], ious=None) -> Dict:
+    """track + eval (weights None: the Kalman baseline) at ``ious`` (the class's EVAL_IOUS by default);
+    returns {iou: report} of the evaluator's JSON,
     and for a learned tracker under "selection" the paper's selection measure of the run
     (`autoselect selection-report` on its `--dump-selection`)."""
     cmd = [ENGINE, "track", "--data", root, "--seqmap", seqmap, "--class", cls, "--out", out]
@@ -115,7 +120,7 @@ def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, o
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     js = out + ".json"
     subprocess.run([ENGINE, "eval", "--class", cls.lower(), "--seqmap", seqmap, "--labels",
-                    os.path.join(root, "labels"), "--iou", ",".join(EVAL_IOUS[cls]), "--json", js, *eval_flags, out],
+                    os.path.join(root, "labels"), "--iou", ",".join(ious or EVAL_IOUS[cls]), "--json", js, *eval_flags, out],
                    check=True, stdout=subprocess.DEVNULL)
     with open(js) as f:
         (per_iou,) = json.load(f).values()
@@ -125,6 +130,15 @@ def run_engine(cls: str, weights, cli: Dict[str, str], root: str, seqmap: str, o
         with open(out + ".selection.json") as f:
             per_iou["selection"] = json.load(f)
     return per_iou
+
+
+def fixed_thresholds(cls: str, weights, root: str, seqmap: str, out: str, eval_flags: List[str]) -> Dict[str, float]:
+    """The evaluator's best track-score threshold at 3D IoU 0.25, 0.5 and 0.7
+    on these frames (weights None: the Kalman baseline): thresholds fixed on
+    training data, for `autoselect eval --score-threshold` on a hold-out."""
+    ious = ("0.25", "0.5", "0.7")
+    per_iou = run_engine(cls, weights, {}, root, seqmap, out, eval_flags, ious)
+    return {iou: per_iou[iou]["best_threshold"] for iou in ious}
 
 
 def score(cls: str, per_iou: Dict) -> float:
@@ -177,6 +191,10 @@ def main():
                     help="choose the best row among those whose selection meets the paper's criterion "
                          "(>= 45 %% of FP detections removed, < 1 point of recall lost) on these frames, "
                          "the best row of all when none does")
+    ap.add_argument("--fixed-thresholds", action="store_true",
+                    help="print the evaluator's best track-score threshold at IoU 0.25, 0.5 and 0.7 on these "
+                         "frames for the weights (and, with --kalman, for the Kalman baseline) and exit: "
+                         "thresholds fixed on training data for `autoselect eval --score-threshold`")
     ap.add_argument("--write", default=None, help="rewrite the file's metadata (--set) to this path and exit")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -195,6 +213,14 @@ def main():
     seqs = args.seqs.split(",")
     if set(seqs) & set(args.holdout.split(",")):
         sys.exit("tuning must not use the hold-out sequences")
+    if args.fixed_thresholds:
+        with tempfile.TemporaryDirectory() as td:
+            root = os.path.join(td, "data")
+            seqmap = validation_view(md0["class"], seqs, root, args.whole)
+            for name, weights in ([("kalman", None)] if args.kalman else []) + [("weights", args.weights)]:
+                found = fixed_thresholds(md0["class"], weights, root, seqmap, os.path.join(td, name), eval_flags)
+                print(f"{name}: " + " ".join(f"IoU {iou}: {t!r}" for iou, t in found.items()))
+        return
     keys, vals = [], []
     for g in args.grid:
         k, _, v = g.partition("=")
