@@ -129,6 +129,16 @@ def model_cfg(selection: str, args) -> M.ModelCfg:
                       gnn_widths=tuple([args.gnn] * args.layers), edge_hidden=tuple([args.edge] * args.layers))
 
 
+def freeze_columns(weight: torch.Tensor, columns: int):
+    """Holds the first ``columns`` columns of ``weight`` at zero: zeroed
+    now, and their gradient masked."""
+    with torch.no_grad():
+        weight[:, :columns] = 0.0
+    mask = torch.ones_like(weight)
+    mask[:, :columns] = 0.0
+    weight.register_hook(lambda g, m=mask: g * m)
+
+
 def make_model(heads: List[str], args, tr: Dict) -> M.AutoSelectMOT:
     """The reference module tree with the selection heads in ``heads`` (both
     under ``select.``, the contract's names); with ``args.geo`` every edge
@@ -150,15 +160,14 @@ def make_model(heads: List[str], args, tr: Dict) -> M.AutoSelectMOT:
     if args.edge_geo_only:
         assert args.geo, "--edge-geo-only needs the geometric edge features (--geo 1)"
         # the affinity a function of the geometry alone: the h columns of every
-        # edge MLP's first Linear start at zero and receive no gradient
+        # edge MLP's first Linear
         for emlp in model.gnn.edges:
-            first = emlp[0]
-            width = first.in_features - M.GEO_WIDTH
-            with torch.no_grad():
-                first.weight[:, :width] = 0.0
-            mask = torch.ones_like(first.weight)
-            mask[:, :width] = 0.0
-            first.weight.register_hook(lambda g, m=mask: g * m)
+            freeze_columns(emlp[0].weight, emlp[0].in_features - M.GEO_WIDTH)
+    if args.no_messages:
+        # no message passing: a node's features never depend on its
+        # neighbours, so a pair's affinity is the same in a crowd as alone
+        for layer in model.gnn.layers:
+            freeze_columns(layer.neighbor.weight, layer.neighbor.in_features)
     return model
 
 
@@ -647,6 +656,8 @@ def main():
     ap.add_argument("--geo", type=int, default=1, help="geometric edge features g_ij (contract v2)")
     ap.add_argument("--edge-geo-only", type=int, default=0,
                     help="edge MLPs see only g_ij (their h_i - h_j weights held at zero); needs --geo 1")
+    ap.add_argument("--no-messages", type=int, default=0,
+                    help="GNN without message passing (every neighbor Linear held at zero)")
     ap.add_argument("--instance-concat", type=int, default=0,
                     help="instance head input [f_j ; max_i f_i] (2D) instead of max(f_j, max_i f_i)")
     ap.add_argument("--fp-tracklets", type=int, default=0,
