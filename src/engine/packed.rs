@@ -16,7 +16,11 @@
 //! Each output is its bias followed by one fused multiply-add per `k`, in
 //! order, written with `mul_add` (fused on every instruction set), so its
 //! bits depend neither on the thread count nor on the batch nor on the
-//! position of its tile.
+//! position of its tile. A convolution's group whose positions all lie in
+//! the first or last output rows leaves out the kernel rows that read only
+//! padding ([`Patches`]): each of those steps would add `w * 0` (weights
+//! are finite, checked at load), which changes no sum but the sign of an
+//! exact zero.
 
 use faer::traits::pulp::{Arch, Simd, WithSimd};
 use faer::MatMut;
@@ -89,20 +93,33 @@ impl PackedFilters {
 
     /// `y[c][p] = bias[c] + sum_k w[c][k] x[k][p]` for the output channels
     /// `first_channel..first_channel + y.len() / positions` (a whole number
-    /// of blocks, or the tail), `packed` the groups of every position.
-    pub fn product(&self, first_channel: usize, packed: &[f32], positions: usize, y: &mut [f32]) {
+    /// of blocks, or the tail), `packed` the groups of every position;
+    /// `patches` says where a convolution's im2col groups lie, `None` for
+    /// any other matrix.
+    pub fn product(
+        &self,
+        first_channel: usize,
+        (packed, patches): (&[f32], Option<Patches>),
+        positions: usize,
+        y: &mut [f32],
+    ) {
         if positions == 0 || y.is_empty() {
             return;
         }
         let channels = y.len() / positions;
         let y = MatMut::from_column_major_slice_mut(y, positions, channels);
-        self.product_into(first_channel, packed, y);
+        self.product_into(first_channel, (packed, patches), y);
     }
 
     /// [`PackedFilters::product`] into the columns of `y` (positions x
     /// channels from `first_channel`, each column contiguous), e.g. a block
     /// of rows of a whole batch's output.
-    pub fn product_into(&self, first_channel: usize, packed: &[f32], y: MatMut<'_, f32>) {
+    pub fn product_into(
+        &self,
+        first_channel: usize,
+        (packed, patches): (&[f32], Option<Patches>),
+        y: MatMut<'_, f32>,
+    ) {
         let (positions, channels) = (y.nrows(), y.ncols());
         if positions == 0 || channels == 0 {
             return;
@@ -115,9 +132,67 @@ impl PackedFilters {
             filters: &self.values[blocks.start * self.k * BLOCK..blocks.end * self.k * BLOCK],
             bias: &self.bias[blocks.start * BLOCK..blocks.end * BLOCK],
             packed,
+            patches,
             k: self.k,
             y,
         });
+    }
+}
+
+/// Where the groups of a convolution's im2col matrix lie: the positions
+/// of `images` output maps of `out` (rows, columns) of `window`, the
+/// matrix's first group being group `first_group` of the batch.
+#[derive(Clone, Copy, Debug)]
+pub struct Patches {
+    pub window: Window,
+    pub images: usize,
+    pub out: (usize, usize),
+    pub first_group: usize,
+}
+
+impl Patches {
+    /// The kernel rows that group `group` (of this matrix) must sum, as
+    /// steps of one channel's patch (`kernel x kernel`, row by row): a
+    /// kernel row is left out when it reads padding for every position of
+    /// the group, as it does for whole output rows at the top and bottom
+    /// of a map (a lone crop's 6x6 layer: two of its six groups, a third
+    /// of their steps each).
+    fn live_steps(&self, group: usize) -> Range<usize> {
+        let Window {
+            kernel,
+            stride,
+            padding,
+            height,
+            ..
+        } = self.window;
+        let (out_h, out_w) = self.out;
+        let per_image = out_h * out_w;
+        let first = (self.first_group + group) * ROW;
+        let last = (self.images * per_image).min(first + ROW);
+        let (mut low, mut high) = (kernel, 0);
+        for position in first..last {
+            // Kernel row `r` of this window reads input row `top + r - padding`.
+            let top = position % per_image / out_w * stride;
+            low = low.min(padding.saturating_sub(top));
+            high = high.max((height + padding).saturating_sub(top).min(kernel));
+        }
+        if low >= high {
+            return 0..kernel * kernel;
+        }
+        low * kernel..high * kernel
+    }
+
+    /// Which of `k` steps group `group` sums, as `(period, live)`: in every
+    /// `period` steps (one channel's patch), the steps `live`; one period
+    /// of all `k` unless [`Patches::live_steps`] leaves some out.
+    fn periods(patches: Option<Self>, group: usize, k: usize) -> (usize, Range<usize>) {
+        let patch = patches.map_or(k, |p| p.window.kernel * p.window.kernel);
+        let live = patches.map_or(0..k, |p| p.live_steps(group));
+        if live.len() == patch || patch == 0 {
+            (k, 0..k)
+        } else {
+            (patch, live)
+        }
     }
 }
 
@@ -302,6 +377,7 @@ struct Product<'a> {
     filters: &'a [f32],
     bias: &'a [f32],
     packed: &'a [f32],
+    patches: Option<Patches>,
     k: usize,
     /// Positions x channels, each column contiguous.
     y: MatMut<'a, f32>,
@@ -316,6 +392,7 @@ impl WithSimd for Product<'_> {
             filters,
             bias,
             packed,
+            patches,
             k,
             mut y,
         } = self;
@@ -348,7 +425,9 @@ impl WithSimd for Product<'_> {
         if groups <= FEW_GROUPS {
             // Few positions: each filter value serves at most 2 x ROW of
             // them, so the filters stream from memory once, in chunks that
-            // every group (and the tail) finds in the L1 cache.
+            // every group (and the tail) finds in the L1 cache. These
+            // products wait on the filters' bytes, not on multiply-adds,
+            // so they sum every step.
             for (pair, (panels, biases)) in pairs().enumerate() {
                 // An odd last block fills both slots; only the first is read.
                 let in_pair = biases.len() / BLOCK;
@@ -403,10 +482,21 @@ impl WithSimd for Product<'_> {
         for (block, (panel, bias)) in blocks.enumerate() {
             let bias = &whole(bias);
             for (group, inputs) in packed.chunks_exact(k * ROW).take(wide).enumerate() {
+                let (period, live) = Patches::periods(patches, group, k);
+                let runs = panel
+                    .chunks_exact(period * BLOCK)
+                    .zip(inputs.chunks_exact(period * ROW))
+                    .map(|(panel, inputs)| {
+                        let panel = &panel[live.start * BLOCK..live.end * BLOCK];
+                        (
+                            panel,
+                            packed_steps(&inputs[live.start * ROW..live.end * ROW]),
+                        )
+                    });
                 write(
                     block,
                     group * ROW,
-                    &tile::<S, true>(simd, panel, packed_steps(inputs), bias),
+                    &tile_runs::<S, true, _>(simd, runs, bias),
                 );
             }
         }
@@ -546,16 +636,31 @@ fn tile<S: Simd, const PREFETCH: bool>(
     steps: impl Iterator<Item = [f32; ROW]>,
     bias: &[f32; BLOCK],
 ) -> [[f32; BLOCK]; ROW] {
+    tile_runs::<S, PREFETCH, _>(simd, std::iter::once((panel, steps)), bias)
+}
+
+/// [`tile`] over runs of steps one after another (each its filter steps
+/// and inputs), the accumulators kept in registers between them.
+#[inline(always)]
+fn tile_runs<'a, S: Simd, const PREFETCH: bool, I: Iterator<Item = [f32; ROW]>>(
+    simd: S,
+    runs: impl Iterator<Item = (&'a [f32], I)>,
+    bias: &[f32; BLOCK],
+) -> [[f32; BLOCK]; ROW] {
     let mut tile = [*bias; ROW];
     if S::F32_LANES * 2 != BLOCK {
-        lane_steps(&mut tile, panel, steps);
+        for (panel, steps) in runs {
+            lane_steps(&mut tile, panel, steps);
+        }
         return tile;
     }
     // Accumulators straight from the bias (through memory, PointNet's
     // short tiles ran 4 % slower).
     let (b, _) = S::as_simd_f32s(bias);
     let mut acc = [[b[0], b[1]]; ROW];
-    vector_steps::<S, PREFETCH>(simd, &mut acc, panel, steps);
+    for (panel, steps) in runs {
+        vector_steps::<S, PREFETCH>(simd, &mut acc, panel, steps);
+    }
     store(simd, &acc, &mut tile);
     tile
 }
@@ -665,8 +770,8 @@ mod tests {
         }
         let mut y = vec![f32::NAN; outputs * positions];
         let (head, tail) = y.split_at_mut(2 * BLOCK * positions);
-        filters.product(0, &packed, positions, head);
-        filters.product(2 * BLOCK, &packed, positions, tail);
+        filters.product(0, (&packed, None), positions, head);
+        filters.product(2 * BLOCK, (&packed, None), positions, tail);
         for c in 0..outputs {
             for p in 0..positions {
                 let expected: f64 = f64::from(bias[c])
@@ -680,6 +785,58 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Hand-counted: with a 3x3 window and padding 1, a group of first-row
+    /// positions reads kernel row 0 from the padding only, one of last-row
+    /// positions kernel row 2; a group across rows needs every row.
+    #[test]
+    fn groups_of_edge_rows_leave_out_the_kernel_rows_on_padding() {
+        let window = |side: usize, stride: usize| Window {
+            channels: 2,
+            height: side,
+            width: side,
+            kernel: 3,
+            stride,
+            padding: 1,
+        };
+        let patches = |window, images, out| Patches {
+            window,
+            images,
+            out,
+            first_group: 0,
+        };
+        // 6x6 maps, two images: twelve groups of one output row each.
+        let six = patches(window(6, 1), 2, (6, 6));
+        let live: Vec<_> = (0..12).map(|g| six.live_steps(g)).collect();
+        let (first, middle, last) = (3..9, 0..9, 0..6);
+        let image = [
+            first.clone(),
+            middle.clone(),
+            middle.clone(),
+            middle.clone(),
+            middle,
+            last,
+        ];
+        assert_eq!(live, [image.clone(), image].concat());
+        // Stride 2 from 11x11: output row 5 reads input rows 9, 10, 11.
+        let strided = patches(window(11, 2), 1, (6, 6));
+        assert_eq!([strided.live_steps(0), strided.live_steps(5)], [3..9, 0..6]);
+        // 3x3 maps: the first group spans rows 0 and 1, the tail is row 2.
+        let three = patches(window(3, 1), 1, (3, 3));
+        assert_eq!([three.live_steps(0), three.live_steps(1)], [0..9, 0..6]);
+        // A matrix that starts at group 5 of the batch.
+        let later = Patches {
+            first_group: 5,
+            ..six
+        };
+        assert_eq!(later.live_steps(0), 0..6);
+        // k = 2 channels x 9 steps: the live steps of each channel's 9.
+        let periods = |patches, group| Patches::periods(patches, group, 18);
+        assert_eq!(periods(Some(six), 0), (9, 3..9));
+        assert_eq!(periods(Some(six), 5), (9, 0..6));
+        assert_eq!(periods(Some(six), 1), (18, 0..18));
+        assert_eq!(periods(None, 0), (18, 0..18));
     }
 
     /// A last group of at most three positions runs on half-height tiles
@@ -707,7 +864,7 @@ mod tests {
                 pack_group(&x, positions, positions, group, out);
             }
             let mut y = vec![f32::NAN; outputs * positions];
-            filters.product(0, &packed, positions, &mut y);
+            filters.product(0, (&packed, None), positions, &mut y);
             y
         };
         let full = run(18);

@@ -7,7 +7,7 @@
 
 use super::{grow, Linear, Params};
 use crate::engine::kernels::{Planes, Window};
-use crate::engine::packed::{self, PackedFilters, PaddedLayout};
+use crate::engine::packed::{self, PackedFilters, PaddedLayout, Patches};
 use crate::engine::parallel;
 use crate::engine::winograd::{TileGrid, Variant};
 use crate::error::Result;
@@ -293,6 +293,14 @@ impl Conv {
                     (&*padded, layout)
                 };
                 let images = planes.images;
+                let patches = |first_group| {
+                    (self.padding > 0).then_some(Patches {
+                        window,
+                        images,
+                        out: (oh, ow),
+                        first_group,
+                    })
+                };
                 match self.split {
                     Split::ByPositions => {
                         let matrix =
@@ -317,7 +325,8 @@ impl Conv {
                                         out,
                                     );
                                 }
-                                filters.product_into(0, packed, rows);
+                                let first_group = task * chunk_groups;
+                                filters.product_into(0, (packed, patches(first_group)), rows);
                             },
                         );
                     }
@@ -336,7 +345,7 @@ impl Conv {
                         let packed = &*packed;
                         let chunk = CHANNEL_CHUNK * positions;
                         parallel::for_each_chunk(y, chunk, chunk * k, |i, y| {
-                            filters.product(i * CHANNEL_CHUNK, packed, positions, y)
+                            filters.product(i * CHANNEL_CHUNK, (packed, patches(0)), positions, y)
                         });
                     }
                 }
@@ -404,7 +413,7 @@ impl Conv {
                         for (group, out) in packed.chunks_exact_mut(group_len).enumerate() {
                             packed::pack_group(&tiles[element * t..], elements * t, t, group, out);
                         }
-                        filters[element].product(0, packed, t, out)
+                        filters[element].product(0, (packed, None), t, out)
                     },
                 );
             }
@@ -557,6 +566,24 @@ mod tests {
             let weight = test_values(c_out * c_in * size * size, (13, 19, 9.0, 1.0));
             let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry, Split::ByPositions);
             check_one_and_two_images(&conv, &weight, (c_in, c_out), (h, w), geometry, 1e-4);
+        }
+    }
+
+    /// A lone crop's layer-3 shapes by im2col (too few Winograd tiles):
+    /// stride 1 on 6x6 maps and stride 2 from 11x11, one to three images,
+    /// whose first and last output rows' groups leave out the kernel row
+    /// that reads only padding.
+    #[test]
+    fn edge_rows_without_their_padding_match_the_definition() {
+        let (c_in, c_out) = (4, CHANNEL_CHUNK + 5);
+        for ((h, w), geometry) in [((6, 6), (3, 1, 1)), ((11, 11), (3, 2, 1))] {
+            let weight = test_values(c_out * c_in * 9, (13, 19, 9.0, 1.0));
+            let conv = conv_with(&weight, (c_in, c_out), (h, w), geometry, Split::ByChannels);
+            for images in [1, 2, 3] {
+                let x = test_values(c_in * images * h * w, (29, 31, 8.0, 1.9));
+                let shape = (c_in, c_out, images);
+                check_against_definition(&conv, (&x, &weight), shape, (h, w), geometry, 1e-4);
+            }
         }
     }
 
