@@ -36,7 +36,7 @@ import onnxruntime
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from torch_stages import stages, timeit  # noqa: E402
+from torch_stages import RESNET_CROPS, stages, timeit  # noqa: E402
 
 PEERS = ("eager", "compile", "onnxruntime")
 
@@ -82,6 +82,19 @@ def peer_runners(threads, workdir, wanted=None):
 
 PROJECT_ONLY = ("frame_paper", "frame_motion")
 
+# Every stage name of the table, as `autoselect bench --stages` knows them.
+STAGE_NAMES = ("lstm", "pointnet") + tuple(f"resnet_{n}" for n in RESNET_CROPS) + ("gnn",) + PROJECT_ONLY
+
+
+def stage_list(text):
+    """One `--stages` value: names separated by commas (as `autoselect
+    bench --stages` takes them); an unknown name is an error naming it."""
+    names = [name for name in text.split(",") if name]
+    for name in names:
+        if name not in STAGE_NAMES:
+            raise argparse.ArgumentTypeError(f"unknown stage {name!r} (stages: {', '.join(STAGE_NAMES)})")
+    return names
+
 
 def project(binary, threads, runs, workdir, names):
     """Medians (ms) of the stages `names` in one `autoselect bench` run."""
@@ -103,8 +116,11 @@ def main():
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--autoselect", default="target/release/autoselect")
-    parser.add_argument("--stages", nargs="+", help="only these stages (names of the table); all by default")
+    parser.add_argument("--stages", nargs="+", type=stage_list,
+                        help="only these stages (names of the table, separated by commas or spaces); all by default")
     args = parser.parse_args()
+    if args.stages:
+        args.stages = [name for names in args.stages for name in names]
     samples = {}  # (threads, stage, who) -> per-round medians in ms
     with tempfile.TemporaryDirectory() as workdir, torch.inference_mode():
         runners = {}
