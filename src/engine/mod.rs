@@ -6,6 +6,7 @@
 pub mod activation;
 pub mod contract;
 pub mod gnn;
+pub mod im2col;
 pub mod kernels;
 pub mod layers;
 pub mod matching;

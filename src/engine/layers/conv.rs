@@ -6,8 +6,9 @@
 //! batch's tile count, never on the thread count.
 
 use super::{grow, Linear, Params};
+use crate::engine::im2col::{self, PaddedLayout};
 use crate::engine::kernels::{Planes, Window};
-use crate::engine::packed::{self, PackedFilters, PaddedLayout, Patches};
+use crate::engine::packed::{self, PackedFilters, Patches};
 use crate::engine::parallel;
 use crate::engine::winograd::{TileGrid, Variant};
 use crate::error::Result;
@@ -288,7 +289,7 @@ impl Conv {
                     let padded = grow(&mut scratch.padded, self.channels * channel_len);
                     let work = channel_len * COPY_WORK;
                     parallel::for_each_chunk(padded, channel_len, work, |c, out| {
-                        packed::pad_channel(x, window, planes, c, out)
+                        im2col::pad_channel(x, window, planes, c, out)
                     });
                     (&*padded, layout)
                 };
@@ -316,7 +317,7 @@ impl Conv {
                             |task, packed, rows| {
                                 for (g, out) in packed.chunks_exact_mut(group_len).enumerate() {
                                     let group = task * chunk_groups + g;
-                                    packed::im2col_group(
+                                    im2col::im2col_group(
                                         padded,
                                         (window, layout),
                                         images,
@@ -339,7 +340,7 @@ impl Conv {
                         } else {
                             parallel::for_each_chunk(packed, group_len, work, |group, out| {
                                 let geometry = (window, layout);
-                                packed::im2col_group(padded, geometry, images, (oh, ow), group, out)
+                                im2col::im2col_group(padded, geometry, images, (oh, ow), group, out)
                             });
                         }
                         let packed = &*packed;
