@@ -1,11 +1,13 @@
-//! Numeric kernels on caller-provided buffers: dense products on faer,
-//! convolution and pooling windows, pooling and ReLU. No kernel allocates.
+//! Numeric kernels on caller-provided buffers: dense products (on faer,
+//! and a few-row product on weights stored transposed), convolution and
+//! pooling windows, pooling and ReLU. No kernel allocates.
 //!
 //! Every product runs with `Par::Seq`: parallelism lives one level up, over
 //! objects, so each object's arithmetic (and so its bits) does not depend on
 //! the thread count. faer's parallel products split reductions and would.
 
 use faer::linalg::matmul::matmul;
+use faer::traits::pulp::{Arch, Simd, WithSimd};
 use faer::{Accum, MatMut, MatRef, Par};
 
 /// `y[rows, out] = x[rows, inp] * w^T + b`, all row-major; `w` is a PyTorch
@@ -53,6 +55,147 @@ pub fn prepare_thread() {
     let (x, w) = ([0.0f32; SIDE * SIDE], [0.0f32; SIDE * SIDE]);
     let mut y = [0.0f32; SIDE * SIDE];
     linear(&w, None, &x, SIDE, &mut y);
+}
+
+/// `y[rows, out] += x[rows, inp] * wt`, all row-major, where `wt` is a
+/// weight stored transposed at load time (`[inp, out]`, i.e. `w^T` of a
+/// PyTorch `[out, inp]` weight). Each output gets the sum of one fused
+/// multiply-add per input in order, started from zero, added to it once;
+/// so its bits depend neither on the other rows nor on the vector width.
+///
+/// For products of a few rows on a small weight, such as the LSTM's
+/// recurrent one (a row per running tracklet): faer packs the weight on
+/// every call, which took as long as the multiply-adds at these sizes.
+pub fn add_transposed_product(x: &[f32], wt: &[f32], rows: usize, y: &mut [f32]) {
+    if rows == 0 || y.is_empty() {
+        return;
+    }
+    let (inp, out) = (x.len() / rows, y.len() / rows);
+    debug_assert_eq!(x.len(), rows * inp);
+    debug_assert_eq!(y.len(), rows * out);
+    debug_assert_eq!(wt.len(), inp * out);
+    Arch::new().dispatch(TransposedProduct {
+        x,
+        wt,
+        y,
+        shape: (inp, out),
+    });
+}
+
+/// Rows and vectors of [`add_transposed_product`]'s register blocks: eight
+/// accumulators, the block's weight vectors and a broadcast input fit
+/// AVX2's sixteen registers (three rows spilled and ran at a third of the
+/// speed of two).
+const BLOCK_ROWS: usize = 2;
+const BLOCK_VECTORS: usize = 4;
+
+struct TransposedProduct<'a> {
+    x: &'a [f32],
+    wt: &'a [f32],
+    y: &'a mut [f32],
+    shape: (usize, usize),
+}
+
+impl WithSimd for TransposedProduct<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: Simd>(self, simd: S) {
+        let TransposedProduct { x, wt, y, shape } = self;
+        let (inp, out) = shape;
+        let mut x_rows = x.chunks_exact(inp.max(1));
+        let mut y_rows = y.chunks_exact_mut(out);
+        loop {
+            match y_rows.len() {
+                0 => break,
+                1 => row_block::<S, 1>(simd, wt, shape, take(&mut x_rows), take_mut(&mut y_rows)),
+                _ => row_block::<S, BLOCK_ROWS>(
+                    simd,
+                    wt,
+                    shape,
+                    take(&mut x_rows),
+                    take_mut(&mut y_rows),
+                ),
+            }
+        }
+    }
+}
+
+/// The next `R` rows of `rows` (an input without columns gives empty ones).
+#[inline(always)]
+fn take<'a, const R: usize>(rows: &mut std::slice::ChunksExact<'a, f32>) -> [&'a [f32]; R] {
+    std::array::from_fn(|_| rows.next().unwrap_or(&[]))
+}
+
+#[inline(always)]
+fn take_mut<'a, const R: usize>(
+    rows: &mut std::slice::ChunksExactMut<'a, f32>,
+) -> [&'a mut [f32]; R] {
+    std::array::from_fn(|_| rows.next().expect("R rows are left"))
+}
+
+/// `R` rows of [`add_transposed_product`]: output columns in register
+/// blocks of [`BLOCK_VECTORS`] vectors, then single vectors, then scalars,
+/// every one summed in the same order.
+#[inline(always)]
+fn row_block<S: Simd, const R: usize>(
+    simd: S,
+    wt: &[f32],
+    (inp, out): (usize, usize),
+    x: [&[f32]; R],
+    mut y: [&mut [f32]; R],
+) {
+    let lanes = S::F32_LANES;
+    let mut column = 0;
+    while column + BLOCK_VECTORS * lanes <= out {
+        let mut acc = [[simd.splat_f32s(0.0); BLOCK_VECTORS]; R];
+        for (k, w) in wt.chunks_exact(out).enumerate() {
+            let (w, _) = S::as_simd_f32s(&w[column..column + BLOCK_VECTORS * lanes]);
+            let w: [S::f32s; BLOCK_VECTORS] = std::array::from_fn(|j| w[j]);
+            for r in 0..R {
+                let x = simd.splat_f32s(x[r][k]);
+                for j in 0..BLOCK_VECTORS {
+                    acc[r][j] = simd.mul_add_f32s(x, w[j], acc[r][j]);
+                }
+            }
+        }
+        for r in 0..R {
+            let (y, _) = S::as_mut_simd_f32s(&mut y[r][column..][..BLOCK_VECTORS * lanes]);
+            for j in 0..BLOCK_VECTORS {
+                y[j] = simd.add_f32s(y[j], acc[r][j]);
+            }
+        }
+        column += BLOCK_VECTORS * lanes;
+    }
+    while column + lanes <= out {
+        let mut acc = [simd.splat_f32s(0.0); R];
+        for k in 0..inp {
+            let (w, _) = S::as_simd_f32s(&wt[k * out + column..][..lanes]);
+            for (acc, x) in acc.iter_mut().zip(&x) {
+                *acc = simd.mul_add_f32s(simd.splat_f32s(x[k]), w[0], *acc);
+            }
+        }
+        for (&acc, y) in acc.iter().zip(y.iter_mut()) {
+            let (y, _) = S::as_mut_simd_f32s(&mut y[column..][..lanes]);
+            y[0] = simd.add_f32s(y[0], acc);
+        }
+        column += lanes;
+    }
+    for column in column..out {
+        for (x, y) in x.iter().zip(y.iter_mut()) {
+            let sum = (0..inp).fold(0.0f32, |sum, k| x[k].mul_add(wt[k * out + column], sum));
+            y[column] += sum;
+        }
+    }
+}
+
+/// `w^T` of a row-major `[out, inp]` weight: `[inp, out]`, for
+/// [`add_transposed_product`].
+pub fn transposed(w: &[f32], out: usize) -> Vec<f32> {
+    let inp = w.len() / out.max(1);
+    (0..inp)
+        .flat_map(|k| (0..out).map(move |j| w[j * inp + k]))
+        .collect()
 }
 
 pub fn relu(x: &mut [f32]) {
@@ -225,6 +368,52 @@ mod tests {
         assert_eq!(y, [6.5, 0.0, 2.0, -2.0]);
         linear(&w, None, &x, 2, &mut y);
         assert_eq!(y, [6.0, 1.0, 1.5, -1.0]);
+    }
+
+    /// Every output of the few-row product is its starting value plus the
+    /// sum, from zero, of one fused multiply-add per input in order,
+    /// whichever block (two rows, one row; four vectors, one vector,
+    /// scalars) computes it; and it is within f64 rounding of the product.
+    #[test]
+    fn transposed_product_sums_each_output_in_order() {
+        let value =
+            |i: usize, salt: usize| ((i * 7919 + salt * 104_729) % 2003) as f32 / 1001.0 - 1.0;
+        for rows in 0..=5 {
+            for inp in [0, 1, 7, 32] {
+                for out in [1, 7, 8, 9, 31, 33, 45, 128] {
+                    let w: Vec<f32> = (0..out * inp).map(|i| value(i, 1)).collect();
+                    let x: Vec<f32> = (0..rows * inp).map(|i| value(i, 2)).collect();
+                    let start: Vec<f32> = (0..rows * out).map(|i| value(i, 3)).collect();
+                    let mut y = start.clone();
+                    add_transposed_product(&x, &transposed(&w, out), rows, &mut y);
+                    for (r, c) in (0..rows).flat_map(|r| (0..out).map(move |c| (r, c))) {
+                        let terms = (0..inp).map(|k| (x[r * inp + k], w[c * inp + k]));
+                        let sum = terms.clone().fold(0.0f32, |s, (x, w)| x.mul_add(w, s));
+                        let exact: f64 = terms.map(|(x, w)| f64::from(x) * f64::from(w)).sum();
+                        let at = r * out + c;
+                        assert_eq!(
+                            y[at].to_bits(),
+                            (start[at] + sum).to_bits(),
+                            "rows {rows} inp {inp} out {out} at ({r}, {c})"
+                        );
+                        let error = (f64::from(y[at]) - (f64::from(start[at]) + exact)).abs();
+                        assert!(
+                            error < 1e-5,
+                            "rows {rows} inp {inp} out {out}: off by {error}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn transposed_weight_swaps_rows_and_columns() {
+        // w = [[1, 2, 3], [4, 5, 6]] ([out = 2, inp = 3]).
+        assert_eq!(
+            transposed(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2),
+            [1.0, 4.0, 2.0, 5.0, 3.0, 6.0]
+        );
     }
 
     #[test]

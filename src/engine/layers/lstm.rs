@@ -1,9 +1,6 @@
 //! Stacked `nn.LSTM` (batch of one sequence, zero initial state) returning
 //! the top layer's last hidden state: the motion feature of a tracklet.
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
-
 use super::{grow, Params};
 use crate::engine::activation;
 use crate::engine::kernels;
@@ -19,8 +16,9 @@ const BATCH_FLOATS: usize = 1 << 23;
 struct Layer {
     /// `weight_ih_l{k}`, `[4H, in]`.
     input_weight: F32Tensor,
-    /// `weight_hh_l{k}`, `[4H, H]`.
-    hidden_weight: F32Tensor,
+    /// `weight_hh_l{k}` transposed, `[H, 4H]`, for the few-row product of
+    /// each step.
+    hidden_weight_t: Vec<f32>,
     /// `bias_ih_l{k} + bias_hh_l{k}`, summed once at load time.
     bias: Vec<f32>,
     inputs: usize,
@@ -100,7 +98,7 @@ impl Lstm {
                 .collect();
             layers.push(Layer {
                 input_weight,
-                hidden_weight,
+                hidden_weight_t: kernels::transposed(&hidden_weight, 4 * hidden),
                 bias,
                 inputs: width,
             });
@@ -224,13 +222,11 @@ impl Lstm {
                 if t > 0 {
                     // The previous step's block starts with these `running` rows.
                     let previous = &done[(first - active[t - 1]) * h..][..running * h];
-                    matmul(
-                        MatMut::from_row_major_slice_mut(step_gates, running, 4 * h),
-                        Accum::Add,
-                        MatRef::from_row_major_slice(previous, running, h),
-                        MatRef::from_column_major_slice(&layer.hidden_weight, h, 4 * h),
-                        1.0f32,
-                        Par::Seq,
+                    kernels::add_transposed_product(
+                        previous,
+                        &layer.hidden_weight_t,
+                        running,
+                        step_gates,
                     );
                 }
                 cell_steps(
