@@ -1,10 +1,12 @@
 //! Criterion benches of the engine's heavy stages at the paper's sizes,
-//! with seeded random weights built in memory (no large files).
+//! with seeded random weights built in memory (no large files), and of the
+//! LSTM's recurrent product on its two kernels.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
 
 use autoselect::engine::gnn::{Gnn, GnnScratch};
+use autoselect::engine::kernels;
 use autoselect::engine::layers::Params;
 use autoselect::engine::weights::TensorFile;
 use autoselect::Model;
@@ -115,9 +117,29 @@ fn stages(c: &mut Criterion) {
     );
 }
 
+/// The LSTM's recurrent product at the shipped width (H = 32, 4H = 128) on
+/// the few-row kernel and on faer (which packs the weight on every call),
+/// for a frame's usual numbers of running tracklets.
+fn recurrent_product(c: &mut Criterion) {
+    let (hidden, gates) = (32, 128);
+    let mut rng = common::Rng::new(5);
+    let weight = rng.vec_f32(gates * hidden, -1.0, 1.0);
+    let transposed = kernels::transposed(&weight, gates);
+    for rows in [1, 4, 12, 30] {
+        let x = rng.vec_f32(rows * hidden, -1.0, 1.0);
+        let mut y = vec![0.0; rows * gates];
+        c.bench_function(&format!("recurrent_product_{rows}_rows_kernel"), |b| {
+            b.iter(|| kernels::add_transposed_product(&x, &transposed, rows, &mut y))
+        });
+        c.bench_function(&format!("recurrent_product_{rows}_rows_faer"), |b| {
+            b.iter(|| kernels::linear(&weight, None, &x, rows, &mut y))
+        });
+    }
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(20);
-    targets = stages
+    targets = stages, recurrent_product
 }
 criterion_main!(benches);
