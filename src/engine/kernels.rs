@@ -148,43 +148,48 @@ fn row_block<S: Simd, const R: usize>(
     let lanes = S::F32_LANES;
     let mut column = 0;
     while column + BLOCK_VECTORS * lanes <= out {
-        let mut acc = [[simd.splat_f32s(0.0); BLOCK_VECTORS]; R];
-        for (k, w) in wt.chunks_exact(out).enumerate() {
-            let (w, _) = S::as_simd_f32s(&w[column..column + BLOCK_VECTORS * lanes]);
-            let w: [S::f32s; BLOCK_VECTORS] = std::array::from_fn(|j| w[j]);
-            for r in 0..R {
-                let x = simd.splat_f32s(x[r][k]);
-                for j in 0..BLOCK_VECTORS {
-                    acc[r][j] = simd.mul_add_f32s(x, w[j], acc[r][j]);
-                }
-            }
-        }
-        for r in 0..R {
-            let (y, _) = S::as_mut_simd_f32s(&mut y[r][column..][..BLOCK_VECTORS * lanes]);
-            for j in 0..BLOCK_VECTORS {
-                y[j] = simd.add_f32s(y[j], acc[r][j]);
-            }
-        }
+        column_block::<S, R, BLOCK_VECTORS>(simd, wt, out, column, &x, &mut y);
         column += BLOCK_VECTORS * lanes;
     }
     while column + lanes <= out {
-        let mut acc = [simd.splat_f32s(0.0); R];
-        for k in 0..inp {
-            let (w, _) = S::as_simd_f32s(&wt[k * out + column..][..lanes]);
-            for (acc, x) in acc.iter_mut().zip(&x) {
-                *acc = simd.mul_add_f32s(simd.splat_f32s(x[k]), w[0], *acc);
-            }
-        }
-        for (&acc, y) in acc.iter().zip(y.iter_mut()) {
-            let (y, _) = S::as_mut_simd_f32s(&mut y[column..][..lanes]);
-            y[0] = simd.add_f32s(y[0], acc);
-        }
+        column_block::<S, R, 1>(simd, wt, out, column, &x, &mut y);
         column += lanes;
     }
     for column in column..out {
         for (x, y) in x.iter().zip(y.iter_mut()) {
             let sum = (0..inp).fold(0.0f32, |sum, k| x[k].mul_add(wt[k * out + column], sum));
             y[column] += sum;
+        }
+    }
+}
+
+/// `V` vectors of output columns from `column` on, for `R` rows: `R x V`
+/// accumulators from zero, one multiply-add per input, then added to `y`.
+#[inline(always)]
+fn column_block<S: Simd, const R: usize, const V: usize>(
+    simd: S,
+    wt: &[f32],
+    out: usize,
+    column: usize,
+    x: &[&[f32]; R],
+    y: &mut [&mut [f32]; R],
+) {
+    let width = V * S::F32_LANES;
+    let mut acc = [[simd.splat_f32s(0.0); V]; R];
+    for (k, w) in wt.chunks_exact(out).enumerate() {
+        let (w, _) = S::as_simd_f32s(&w[column..column + width]);
+        let w: [S::f32s; V] = std::array::from_fn(|j| w[j]);
+        for r in 0..R {
+            let x = simd.splat_f32s(x[r][k]);
+            for j in 0..V {
+                acc[r][j] = simd.mul_add_f32s(x, w[j], acc[r][j]);
+            }
+        }
+    }
+    for r in 0..R {
+        let (y, _) = S::as_mut_simd_f32s(&mut y[r][column..][..width]);
+        for j in 0..V {
+            y[j] = simd.add_f32s(y[j], acc[r][j]);
         }
     }
 }
